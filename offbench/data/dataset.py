@@ -1,0 +1,102 @@
+"""The in-memory dataset: flat transition arrays plus episode boundaries.
+
+This is the one Q-learning view offbench uses everywhere. Unlike D4RL's
+``qlearning_dataset`` it keeps the last transition of every episode, its
+``next_observations`` are exact at episode ends (taken from the stored final
+observation, not from the next episode's first step), and ``terminations`` is the
+only "done" signal: a time-limit truncation is not the end of the MDP, so targets
+bootstrap through it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+@dataclass
+class Dataset:
+    """Flat transitions of a discrete-action dataset.
+
+    Arrays share their first axis N (transitions); ``episode_starts`` holds the
+    index of each episode's first transition (E entries, ascending, first is 0).
+    """
+
+    id: str
+    observations: np.ndarray  # (N, *obs_shape) float32
+    actions: np.ndarray  # (N,) int64
+    rewards: np.ndarray  # (N,) float32
+    next_observations: np.ndarray  # (N, *obs_shape) float32
+    terminations: np.ndarray  # (N,) bool
+    truncations: np.ndarray  # (N,) bool
+    episode_starts: np.ndarray  # (E,) int64
+    observation_space: gym.spaces.Space
+    action_space: gym.spaces.Discrete
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episode_starts.shape[0])
+
+    @property
+    def num_actions(self) -> int:
+        return int(self.action_space.n)
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        return tuple(self.observations.shape[1:])
+
+    @property
+    def episode_ends(self) -> np.ndarray:
+        """Index one past the last transition of each episode."""
+        return np.append(self.episode_starts[1:], len(self)).astype(np.int64)
+
+    @property
+    def episode_lengths(self) -> np.ndarray:
+        return self.episode_ends - self.episode_starts
+
+    @property
+    def episode_returns(self) -> np.ndarray:
+        """Undiscounted return of every episode, vectorized."""
+        return np.add.reduceat(self.rewards.astype(np.float64), self.episode_starts)
+
+    @property
+    def final_observations(self) -> np.ndarray:
+        return self.next_observations[self.episode_ends - 1]
+
+    @property
+    def sha256(self) -> str | None:
+        return self.metadata.get("sha256")
+
+    @property
+    def ref_min_score(self) -> float | None:
+        return self.metadata.get("ref_min_score")
+
+    @property
+    def ref_max_score(self) -> float | None:
+        return self.metadata.get("ref_max_score")
+
+    def normalize_score(self, ret: float | np.ndarray) -> float | np.ndarray | None:
+        """D4RL's 100 * (R - R_random) / (R_expert - R_random); None without references."""
+        lo, hi = self.ref_min_score, self.ref_max_score
+        if lo is None or hi is None or hi == lo:
+            return None
+        return 100.0 * (np.asarray(ret, dtype=np.float64) - lo) / (hi - lo)
+
+
+def next_observations_from(
+    observations: np.ndarray, final_observations: np.ndarray, episode_starts: np.ndarray
+) -> np.ndarray:
+    """Rebuild next observations from per-step observations and each episode's final one."""
+    n = observations.shape[0]
+    nxt = np.empty_like(observations)
+    nxt[:-1] = observations[1:]
+    ends = np.append(episode_starts[1:], n) - 1
+    nxt[ends] = final_observations
+    return nxt

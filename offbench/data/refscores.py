@@ -1,0 +1,94 @@
+"""Reference scores for D4RL-style normalization, each stored beside its source.
+
+    normalized = 100 * (R - ref_min_score) / (ref_max_score - ref_min_score)
+
+``ref_min_score`` is measured by offbench: the mean return of a uniform random policy over
+100 seeded episodes (seeds 0..99). ``ref_max_score`` is a documented expert reference
+(SPEC section 6), never the return of our own expert datasets, so a dataset whose expert
+falls short of it scores below 100 honestly.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import numpy as np
+
+from offbench.errors import OffbenchError
+
+RANDOM_EPISODES = 100
+
+_ZOO = (
+    "rl-baselines3-zoo DQN, mean_reward {score} over {episodes} evaluation episodes, "
+    "benchmark.md (https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/benchmark.md)"
+)
+# env id -> (expert return, where it comes from)
+EXPERT_REFERENCES: dict[str, tuple[float, str]] = {
+    "CartPole-v1": (500.0, "maximum return of CartPole-v1 (+1 per step, 500-step time limit)"),
+    "MountainCar-v0": (-100.849, _ZOO.format(score=-100.849, episodes=1487)),
+    "Acrobot-v1": (-76.639, _ZOO.format(score=-76.639, episodes=1932)),
+}
+
+
+def random_return(env_id: str, episodes: int = RANDOM_EPISODES) -> float:
+    """Mean return of uniform random actions over ``episodes`` episodes seeded 0..episodes-1."""
+    return _random_return(env_id, episodes)
+
+
+@functools.cache
+def _random_return(env_id: str, episodes: int) -> float:
+    import offbench.envs  # noqa: F401  (registers the grid world)
+
+    env = gym.make(env_id)
+    rng = np.random.default_rng(0)
+    returns = []
+    for ep in range(episodes):
+        env.reset(seed=ep)
+        total, done = 0.0, False
+        while not done:
+            _, r, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+            total += float(r)
+            done = term or trunc
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns))
+
+
+def expert_reference(env_id: str) -> tuple[float, str]:
+    """The documented expert return of ``env_id`` and its source."""
+    if env_id in EXPERT_REFERENCES:
+        return EXPERT_REFERENCES[env_id]
+    import offbench.envs  # noqa: F401
+
+    env = gym.make(env_id)
+    inner = env.unwrapped
+    env.close()
+    if hasattr(inner, "optimal_return"):
+        return float(inner.optimal_return()), (
+            f"exact optimal return of {env_id} (greedy policy of Q* from value iteration)"
+        )
+    raise OffbenchError(
+        f"no documented expert reference for {env_id}; known: {', '.join(EXPERT_REFERENCES)} "
+        "and envs with optimal_return()"
+    )
+
+
+def reference_scores(env_id: str) -> dict[str, float | str]:
+    """Minari's ``ref_min_score`` / ``ref_max_score`` plus their sources, for metadata."""
+    hi, hi_source = expert_reference(env_id)
+    lo = random_return(env_id)
+    return {
+        "ref_min_score": lo,
+        "ref_min_source": (
+            f"offbench: mean return of a uniform random policy over {RANDOM_EPISODES} "
+            f"episodes of {env_id} seeded 0..{RANDOM_EPISODES - 1}"
+        ),
+        "ref_max_score": hi,
+        "ref_max_source": hi_source,
+    }
+
+
+def normalized(ret: float, refs: dict) -> float:
+    """D4RL's normalized score of a return against ``reference_scores`` output."""
+    return 100.0 * (ret - refs["ref_min_score"]) / (refs["ref_max_score"] - refs["ref_min_score"])

@@ -1,0 +1,14 @@
+"""Every test gets its own empty OFFBENCH_HOME and Minari data dir (Minari's tests do the same)."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _temp_homes(tmp_path, monkeypatch):
+    home = tmp_path / "offbench-home"
+    monkeypatch.setenv("OFFBENCH_HOME", str(home))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari-datasets"))
+    monkeypatch.delenv("OFFBENCH_REMOTE", raising=False)
+    yield home
