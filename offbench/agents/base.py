@@ -1,0 +1,191 @@
+"""The agent interface (one Protocol), the shared config, batches and the shared Q-agent core.
+
+A new method implements :class:`Agent` in one file: a ``Config`` dataclass (subclass
+:class:`AgentConfig` to inherit the shared names), a constructor
+``Agent(config, obs_dim, num_actions)``, ``update``, ``q_values``, ``act``,
+``state_dict`` / ``load_state_dict`` and, optionally, ``pretrain``. Nothing else in
+offbench needs to change: ``offbench eval --algo mypkg.mod:MyAgent`` loads it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from offbench.agents.config import AgentConfig, option  # noqa: F401  (re-exported)
+from offbench.agents.nets import adam, frozen_copy, hard_update, mlp, polyak_update
+from offbench.errors import OffbenchError
+
+
+class Batch(NamedTuple):
+    """A minibatch of transitions; ``terminated`` is float 0/1 (truncations bootstrap)."""
+
+    obs: Tensor  # (B, obs_dim) float32
+    actions: Tensor  # (B,) int64
+    rewards: Tensor  # (B,) float32
+    next_obs: Tensor  # (B, obs_dim) float32
+    terminated: Tensor  # (B,) float32
+
+
+@dataclass
+class Transitions:
+    """A whole dataset as tensors on the training device, sampled without per-item Python."""
+
+    obs: Tensor
+    actions: Tensor
+    rewards: Tensor
+    next_obs: Tensor
+    terminated: Tensor
+
+    @classmethod
+    def from_dataset(cls, dataset, device: str | torch.device = "cpu") -> Transitions:
+        """Flatten observations and move a :class:`~offbench.data.dataset.Dataset` to ``device``."""
+        n = len(dataset)
+
+        def t(x, dtype):
+            return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
+
+        return cls(
+            obs=t(dataset.observations.reshape(n, -1), torch.float32),
+            actions=t(dataset.actions, torch.int64),
+            rewards=t(dataset.rewards, torch.float32),
+            next_obs=t(dataset.next_observations.reshape(n, -1), torch.float32),
+            terminated=t(dataset.terminations, torch.float32),
+        )
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
+        """Uniform minibatch: one ``randint`` and one gather per field."""
+        idx = torch.randint(
+            len(self), (batch_size,), generator=generator, device=self.actions.device
+        )
+        return Batch(
+            self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx],
+            self.terminated[idx],
+        )
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the train loop, evaluation and checkpoints need from an agent.
+
+    ``update`` returns detached 0-d tensors (or floats); the loop averages them on the
+    device and converts to floats once per ``log_every`` updates, so an update never
+    forces a host sync. The metrics include ``loss``, the objective being minimized.
+    An agent may also define ``pretrain(data: Transitions, generator) -> dict`` (run once
+    before the first update, e.g. DIQL's RND predictor) and a ``Config`` class attribute.
+    The loop reads ``seed, batch_size, num_updates, eval_every, eval_episodes`` from the
+    config, and ``log_every, device, threads`` when present.
+    """
+
+    config: Any
+
+    def update(self, batch: Batch) -> dict[str, float | Tensor]: ...
+
+    def q_values(self, obs: Tensor | np.ndarray) -> Tensor: ...
+
+    def act(self, obs: Tensor | np.ndarray) -> Tensor: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+def td_loss(pred: Tensor, target: Tensor, huber: bool = False) -> Tensor:
+    """Mean squared TD error, or Huber as in DQN's Nature paper."""
+    return F.smooth_l1_loss(pred, target) if huber else F.mse_loss(pred, target)
+
+
+def expectile_loss(u: Tensor, expectile: float) -> Tensor:
+    """IQL's L2_tau(u) = |tau - 1(u < 0)| u^2, averaged (Kostrikov et al., 2022, eq. 5)."""
+    weight = torch.abs(expectile - (u < 0).float())
+    return (weight * u.pow(2)).mean()
+
+
+class QAgent:
+    """Shared core of the built-in agents: Q net, target copy, Adam, acting, state.
+
+    Subclasses (one level, never deeper) add their networks in ``__init__`` and write
+    ``update``. Every ``nn.Module`` and optimizer attribute is saved by ``state_dict``.
+    """
+
+    Config = AgentConfig
+    uses_target = True
+
+    def __init__(self, config: AgentConfig, obs_dim: int, num_actions: int) -> None:
+        self.config = config
+        self.obs_dim = int(obs_dim)
+        self.num_actions = int(num_actions)
+        self.device = torch.device(config.device)
+        self.q = mlp(self.obs_dim, self.num_actions, config.hidden).to(self.device)
+        self.q_opt = adam(self.q.parameters(), config.lr)
+        if self.uses_target:
+            self.q_target = frozen_copy(self.q)
+        self.updates_done = 0
+
+    def _obs(self, obs: Tensor | np.ndarray) -> Tensor:
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return x.reshape(x.shape[0], -1)
+
+    @torch.no_grad()
+    def q_values(self, obs: Tensor | np.ndarray) -> Tensor:
+        """Q_theta(s, .) for a batch of observations: (N, A)."""
+        return self.q(self._obs(obs))
+
+    @torch.no_grad()
+    def act(self, obs: Tensor | np.ndarray) -> Tensor:
+        """Greedy actions argmax_a Q_theta(s, a): (N,) int64."""
+        return self.q_values(obs).argmax(dim=1)
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: Tensor) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    def _after_update(self) -> None:
+        """Count the update and move Q_hat towards Q_theta (Polyak, or a periodic copy)."""
+        self.updates_done += 1
+        if not self.uses_target:
+            return
+        if self.config.target_update == "polyak":
+            polyak_update(self.q_target, self.q, self.config.tau_polyak)
+        elif self.updates_done % self.config.target_every == 0:
+            hard_update(self.q_target, self.q)
+
+    def _parts(self) -> dict[str, Any]:
+        return {
+            k: v for k, v in vars(self).items() if isinstance(v, nn.Module | torch.optim.Optimizer)
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Weights and optimizer states of every part, plus the update count."""
+        state = {k: v.state_dict() for k, v in self._parts().items()}
+        state["updates_done"] = self.updates_done
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore from :meth:`state_dict`; a checkpoint of another agent is refused."""
+        parts = self._parts()
+        expected = set(parts) | {"updates_done"}
+        if set(state) != expected:
+            raise OffbenchError(
+                f"checkpoint holds {sorted(set(state) - {'updates_done'})}, but "
+                f"{type(self).__name__} has {sorted(parts)}: it was written by another agent"
+            )
+        try:
+            for k, part in parts.items():
+                part.load_state_dict(state[k])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise OffbenchError(
+                f"checkpoint does not fit {type(self).__name__} ({first}): "
+                "it was written with another network size or agent"
+            ) from None
+        self.updates_done = int(state["updates_done"])

@@ -1,0 +1,52 @@
+"""CQL: discrete conservative Q-learning, CQL(H).
+
+    y = r + gamma (1 - d) max_a' Q_hat(s', a')
+    L(theta) = E_D[(y - Q_theta(s, a))^2]
+             + cql_alpha * E_s[ logsumexp_a Q_theta(s, a) - Q_theta(s, a_data) ]
+
+Kumar et al., "Conservative Q-Learning for Offline Reinforcement Learning", NeurIPS 2020
+(eq. 4, the CQL(H) variant; discrete-action version as in their Atari experiments).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from offbench.agents.base import AgentConfig, Batch, QAgent, option, td_loss
+from offbench.agents.dql import dql_target
+
+
+def cql_penalty(q_all: Tensor, actions: Tensor) -> Tensor:
+    """E_s[logsumexp_a Q(s, a) - Q(s, a_data)]: pushes down unseen actions, up seen ones."""
+    q_data = q_all.gather(1, actions[:, None]).squeeze(1)
+    return (torch.logsumexp(q_all, dim=1) - q_data).mean()
+
+
+@dataclass
+class CQLConfig(AgentConfig):
+    cql_alpha: float = option(1.0, "weight of the CQL(H) penalty (Kumar et al. 2020, Atari: 1.0)")
+
+
+class CQL(QAgent):
+    """DQN's TD loss plus the CQL(H) regularizer."""
+
+    Config = CQLConfig
+
+    def update(self, batch: Batch) -> dict[str, Tensor]:
+        with torch.no_grad():
+            q_next = self.q_target(batch.next_obs).amax(1)
+            y = dql_target(batch.rewards, batch.terminated, self.config.gamma, q_next)
+        q_all = self.q(batch.obs)
+        q = q_all.gather(1, batch.actions[:, None]).squeeze(1)
+        td = td_loss(q, y, self.config.huber)
+        penalty = cql_penalty(q_all, batch.actions)
+        loss = td + self.config.cql_alpha * penalty
+        self._step(self.q_opt, loss)
+        self._after_update()
+        return {
+            "loss": loss.detach(), "td_loss": td.detach(), "cql_penalty": penalty.detach(),
+            "q_mean": q.detach().mean(),
+        }

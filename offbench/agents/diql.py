@@ -1,0 +1,145 @@
+"""DIQL: distance-sensitive implicit Q-learning (the paper offbench grows out of).
+
+    L_V(phi)   = E_D[ L2_tau(Q_hat(s, a) - V_phi(s)) ]                    (as IQL)
+    a_max      = argmax_a' Q_hat(s', a')
+    A          = Q_hat(s', a_max) - V_phi(s')
+    alpha      = minmax_batch( ||f(s', a_max) - f'(s', a_max)||_2 )  in [0, 1]   (RND)
+    y          = r + gamma (1 - d) [ V_phi(s') + (1 - alpha) A ]
+    L_Q(theta) = E_D[(y - Q_theta(s, a))^2]
+
+alpha = 1 (far from the data) gives IQL's in-sample target exactly, alpha = 0 (close
+to it) DQN's max target exactly. The RND predictor f is pre-trained on the dataset's
+(s, a) for ``rnd_updates`` steps before Q-learning starts (Algorithm 1) and stays fixed.
+"DIQL: Distance-Sensitive Implicit Q-Learning", CS285 final project (paper/DIQL.txt),
+eqs. 7-11. V_phi here is the online V (the paper's eq. 8 writes a target copy of V;
+IQL itself has none), stepped first as in IQL.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from offbench.agents.base import (
+    AgentConfig,
+    Batch,
+    QAgent,
+    Transitions,
+    expectile_loss,
+    option,
+    td_loss,
+)
+from offbench.agents.nets import adam, mlp
+from offbench.agents.rnd import RND, state_action_input
+
+
+def diql_target(
+    r: Tensor, d: Tensor, gamma: float, v_next: Tensor, q_next_max: Tensor, alpha: Tensor
+) -> Tensor:
+    """r + gamma (1 - d) [V(s') + (1 - alpha) (Q_hat(s', a_max) - V(s'))].
+
+    Computed as the identical alpha V + (1 - alpha) Q_hat, which is bit-exact at both
+    ends (V + (Q - V) is not always Q in floating point).
+    """
+    return r + gamma * (1.0 - d) * (alpha * v_next + (1.0 - alpha) * q_next_max)
+
+
+def minmax_normalize(x: Tensor) -> Tensor:
+    """(x - min) / (max - min) over the batch. When all distances are equal the batch says
+    nothing about closeness, so alpha = 1: the conservative, IQL end of the target."""
+    lo, hi = x.min(), x.max()
+    span = hi - lo
+    return torch.where(span > 0, (x - lo) / span.clamp_min(1e-30), torch.ones_like(x))
+
+
+@dataclass
+class DIQLConfig(AgentConfig):
+    expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)")
+    rnd_updates: int = option(1000, "RND predictor pre-training steps on the dataset's (s, a)")
+    rnd_hidden: tuple[int, ...] = option(
+        (128, 128), "RND networks' hidden widths (smaller than Q's: it only ranks distances)"
+    )
+    rnd_out: int = option(32, "RND embedding size")
+    rnd_lr: float = option(1e-3, "Adam learning rate of the RND predictor")
+    alpha_norm: str = option(
+        "batch",
+        "alpha scaling: batch min-max (the paper), or the min/max distance over the dataset's "
+        "own (s, a) after pre-training, clipped to [0, 1]",
+        ("batch", "dataset"),
+    )
+    rnd_cond: str = option("concat", "RND conditioning on the action: concat(s, onehot(a))",
+                           ("concat",))
+
+
+class DIQL(QAgent):
+    """IQL's V, a target that trusts Q_hat's max action as far as RND says it is in-data."""
+
+    Config = DIQLConfig
+
+    def __init__(self, config: DIQLConfig, obs_dim: int, num_actions: int) -> None:
+        super().__init__(config, obs_dim, num_actions)
+        self.v = mlp(self.obs_dim, 1, config.hidden).to(self.device)
+        self.v_opt = adam(self.v.parameters(), config.lr)
+        self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out)
+        self.rnd.to(self.device)
+        self.rnd.register_buffer("alpha_lo", torch.zeros((), device=self.device))
+        self.rnd.register_buffer("alpha_hi", torch.ones((), device=self.device))
+        self.rnd_opt = adam(self.rnd.predictor.parameters(), config.rnd_lr)
+
+    def pretrain(self, data: Transitions, generator: torch.Generator) -> dict[str, float]:
+        """Algorithm 1, step 1: fit the RND predictor to the dataset's (s, a) pairs."""
+        cfg = self.config
+        # Standardize the state part only; the one-hot action part stays 0/1.
+        obs_std = data.obs.std(0) if len(data) > 1 else torch.ones_like(data.obs[0])
+        pad = torch.zeros(self.num_actions, device=data.obs.device)
+        self.rnd.set_normalizer(torch.cat([data.obs.mean(0), pad]), torch.cat([obs_std, pad + 1]))
+        loss = torch.zeros(())
+        for _ in range(cfg.rnd_updates):
+            b = data.sample(cfg.batch_size, generator)
+            loss = self.rnd.loss(state_action_input(b.obs, b.actions, self.num_actions))
+            self._step(self.rnd_opt, loss)
+        if cfg.alpha_norm == "dataset":
+            with torch.no_grad():
+                dist = torch.cat([
+                    self.rnd(state_action_input(data.obs[i:i + 65536],
+                                                data.actions[i:i + 65536], self.num_actions))
+                    for i in range(0, len(data), 65536)
+                ])
+            self.rnd.alpha_lo.copy_(dist.min())
+            self.rnd.alpha_hi.copy_(dist.max())
+        return {"rnd_loss": float(loss.detach())}
+
+    def alpha(self, next_obs: Tensor, a_max: Tensor) -> tuple[Tensor, Tensor]:
+        """(alpha in [0, 1], raw RND distance) of (s', a_max)."""
+        dist = self.rnd(state_action_input(next_obs, a_max, self.num_actions))
+        if self.config.alpha_norm == "batch":
+            return minmax_normalize(dist), dist
+        span = (self.rnd.alpha_hi - self.rnd.alpha_lo).clamp_min(1e-30)
+        return ((dist - self.rnd.alpha_lo) / span).clamp(0.0, 1.0), dist
+
+    def update(self, batch: Batch) -> dict[str, Tensor]:
+        cfg = self.config
+        with torch.no_grad():  # one target pass over s and s' together
+            q_hat_both = self.q_target(torch.cat([batch.obs, batch.next_obs]))
+            q_hat_s, q_hat_next = q_hat_both.split(batch.obs.shape[0])
+            q_hat = q_hat_s.gather(1, batch.actions[:, None]).squeeze(1)
+        v = self.v(batch.obs).squeeze(1)
+        v_loss = expectile_loss(q_hat - v, cfg.expectile)
+        self._step(self.v_opt, v_loss)
+
+        with torch.no_grad():
+            q_next_max, a_max = q_hat_next.max(dim=1)
+            v_next = self.v(batch.next_obs).squeeze(1)
+            alpha, dist = self.alpha(batch.next_obs, a_max)
+            y = diql_target(batch.rewards, batch.terminated, cfg.gamma, v_next, q_next_max, alpha)
+        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+        q_loss = td_loss(q, y, cfg.huber)
+        self._step(self.q_opt, q_loss)
+        self._after_update()
+        return {
+            "loss": v_loss.detach() + q_loss.detach(), "v_loss": v_loss.detach(),
+            "td_loss": q_loss.detach(), "q_mean": q.detach().mean(),
+            "alpha_mean": alpha.mean(), "rnd_dist": dist.mean(),
+        }

@@ -1,0 +1,90 @@
+"""IQL: implicit Q-learning, in-sample value backups through an expectile of Q.
+
+    L_V(phi)   = E_D[ L2_tau(Q_hat(s, a) - V_phi(s)) ],   L2_tau(u) = |tau - 1(u < 0)| u^2
+    y          = r + gamma (1 - d) V_phi(s')
+    L_Q(theta) = E_D[(y - Q_theta(s, a))^2]
+
+Optional policy head (``policy=awr``), advantage-weighted regression:
+    L_pi = -E_D[ min(exp(beta (Q_hat(s, a) - V_phi(s))), clip) log pi(a | s) ]
+
+Kostrikov, Nair & Levine, "Offline Reinforcement Learning with Implicit Q-Learning",
+ICLR 2022. As in their code, V is stepped first and the Q target uses the updated V.
+With discrete actions the greedy argmax of Q is a policy already, so it is the default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from offbench.agents.base import AgentConfig, Batch, QAgent, expectile_loss, option, td_loss
+from offbench.agents.nets import adam, mlp
+
+
+def iql_target(r: Tensor, d: Tensor, gamma: float, v_next: Tensor) -> Tensor:
+    """r + gamma (1 - d) V(s')."""
+    return r + gamma * (1.0 - d) * v_next
+
+
+@dataclass
+class IQLConfig(AgentConfig):
+    expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)")
+    policy: str = option(
+        "greedy", "act greedily on Q, or with an advantage-weighted policy head", ("greedy", "awr")
+    )
+    awr_beta: float = option(3.0, "inverse temperature beta of AWR weights (IQL paper: 3.0)")
+    awr_clip: float = option(100.0, "upper clip of the AWR weights (IQL code: 100)")
+
+
+class IQL(QAgent):
+    """Expectile V, Q backed up from V; optional AWR policy extraction."""
+
+    Config = IQLConfig
+
+    def __init__(self, config: IQLConfig, obs_dim: int, num_actions: int) -> None:
+        super().__init__(config, obs_dim, num_actions)
+        self.v = mlp(self.obs_dim, 1, config.hidden).to(self.device)
+        self.v_opt = adam(self.v.parameters(), config.lr)
+        if config.policy == "awr":
+            self.pi = mlp(self.obs_dim, self.num_actions, config.hidden).to(self.device)
+            self.pi_opt = adam(self.pi.parameters(), config.lr)
+
+    def update(self, batch: Batch) -> dict[str, Tensor]:
+        cfg = self.config
+        with torch.no_grad():
+            q_hat = self.q_target(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+        v = self.v(batch.obs).squeeze(1)
+        v_loss = expectile_loss(q_hat - v, cfg.expectile)
+        self._step(self.v_opt, v_loss)
+
+        with torch.no_grad():
+            y = iql_target(batch.rewards, batch.terminated, cfg.gamma,
+                           self.v(batch.next_obs).squeeze(1))
+        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+        q_loss = td_loss(q, y, cfg.huber)
+        self._step(self.q_opt, q_loss)
+
+        metrics = {
+            "v_loss": v_loss.detach(), "td_loss": q_loss.detach(), "q_mean": q.detach().mean()
+        }
+        loss = v_loss.detach() + q_loss.detach()
+        if cfg.policy == "awr":
+            weights = torch.exp(cfg.awr_beta * (q_hat - v.detach())).clamp(max=cfg.awr_clip)
+            logp = F.log_softmax(self.pi(batch.obs), dim=1).gather(1, batch.actions[:, None])
+            pi_loss = -(weights * logp.squeeze(1)).mean()
+            self._step(self.pi_opt, pi_loss)
+            metrics["pi_loss"] = pi_loss.detach()
+            loss = loss + pi_loss.detach()
+        self._after_update()
+        metrics["loss"] = loss
+        return metrics
+
+    @torch.no_grad()
+    def act(self, obs) -> Tensor:
+        """argmax of Q, or of the policy head when ``policy=awr``."""
+        if self.config.policy == "awr":
+            return self.pi(self._obs(obs)).argmax(dim=1)
+        return self.q_values(obs).argmax(dim=1)

@@ -1,0 +1,143 @@
+"""`offbench eval`: train an agent offline on a dataset, one run per seed, and summarize."""
+
+from __future__ import annotations
+
+import statistics
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from offbench.agents import ALGOS, config_options
+from offbench.agents.config import AgentConfig
+from offbench.cli import app
+from offbench.cli._common import console, fail, print_json
+from offbench.train import DEFAULT_DATASET, parse_seeds
+
+_DEFAULTS = {o["name"]: o["default"] for o in config_options(AgentConfig)}
+_SHARED = "; ".join(f"{o['name']}: {o['help']}" for o in config_options(AgentConfig))
+
+
+def parse_sets(pairs: list[str]) -> dict[str, str]:
+    """``["lr=1e-3", ...]`` -> ``{"lr": "1e-3"}``; values are typed later by the config."""
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            fail(f"--set {pair!r}: expected key=value, e.g. --set lr=1e-3")
+        out[key.strip()] = value
+    return out
+
+
+def _fmt(x, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _mean_std(values: list[float]) -> str:
+    if not values:
+        return "-"
+    std = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.fmean(values):.1f} ± {std:.1f}"
+
+
+def _list_options(algo: str) -> None:
+    from offbench.agents import config_class, get_algo
+
+    table = Table(title=f"options of {algo} (--set key=value)")
+    for col in ("option", "default", "help"):
+        table.add_column(col)
+    for o in config_options(config_class(get_algo(algo))):
+        default = o["default"]
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else str(default)
+        extra = f" (one of: {', '.join(o['choices'])})" if o["choices"] else ""
+        table.add_row(o["name"], shown, o["help"] + extra)
+    console.print(table)
+
+
+@app.command("eval")
+def eval_cmd(
+    algo: Annotated[
+        str,
+        typer.Option("--algo", help=f"Algorithm: {', '.join(ALGOS)}, a plugin name, or "
+                     "package.module:Class for your own agent."),
+    ],
+    dataset: Annotated[
+        str, typer.Option("--dataset", help="Dataset id to train on (default: the embedded "
+                          "CartPole dataset).")
+    ] = DEFAULT_DATASET,
+    seeds: Annotated[
+        str, typer.Option("--seeds", help="Seeds, one run each: 0-4, 0,2,5 or 1-3,7.")
+    ] = "0-4",
+    steps: Annotated[
+        int | None, typer.Option("--steps", help="Gradient updates per run (num_updates; "
+                                 f"default {_DEFAULTS['num_updates']}).")
+    ] = None,
+    eval_every: Annotated[
+        int | None, typer.Option("--eval-every", help="Evaluate and checkpoint every K updates "
+                                 f"(default {_DEFAULTS['eval_every']}).")
+    ] = None,
+    eval_episodes: Annotated[
+        int | None, typer.Option("--eval-episodes", help="Greedy episodes per evaluation "
+                                 f"(default {_DEFAULTS['eval_episodes']}).")
+    ] = None,
+    out: Annotated[str, typer.Option("--out", help="Folder for run directories.")] = "runs",
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue interrupted runs from their last checkpoint.")
+    ] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace existing runs of the same seeds.")
+    ] = False,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help=f"Agent option key=value (repeatable). Shared: {_SHARED}. "
+                     "Per-algorithm options: --list-options."),
+    ] = None,
+    list_options: Annotated[
+        bool, typer.Option("--list-options", help="Print the algorithm's options and exit.")
+    ] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the summaries as JSON.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+) -> None:
+    """Train offline, evaluate periodically, write one run directory per seed, print a table.
+
+    Example: offbench eval --algo diql --seeds 0-4
+    """
+    if list_options:
+        _list_options(algo)
+        return
+    overrides = parse_sets(set_ or [])
+    for key, value in (("num_updates", steps), ("eval_every", eval_every),
+                       ("eval_episodes", eval_episodes)):
+        if value is not None:
+            overrides[key] = value
+    seed_list = parse_seeds(seeds)
+    from offbench.train import run_seeds
+
+    summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
+                          overwrite=overwrite, quiet=quiet or json_out)
+    finals = [s["final_return"] for s in summaries]
+    norms = [s["final_normalized"] for s in summaries if s["final_normalized"] is not None]
+    if json_out:
+        print_json({
+            "algo": algo, "dataset": summaries[0]["dataset_id"], "runs": summaries,
+            "mean_final_return": statistics.fmean(finals),
+            "mean_final_normalized": statistics.fmean(norms) if norms else None,
+            "score_note": summaries[0]["score_note"],
+        })
+        return
+    table = Table(title=f"{algo} on {summaries[0]['dataset_id']}")
+    for col in ("algo", "seed", "final return", "normalized", "updates/s", "wall s"):
+        table.add_column(col, justify="left" if col == "algo" else "right", no_wrap=True)
+    for s in summaries:
+        table.add_row(algo, str(s["seed"]), _fmt(s["final_return"]), _fmt(s["final_normalized"]),
+                      _fmt(s["updates_per_s"], ".0f"),
+                      _fmt(s["wall_time_s"]))
+    if len(summaries) > 1:
+        table.add_section()
+        table.add_row("mean ± std", f"n={len(summaries)}", _mean_std(finals),
+                      _mean_std(norms) if norms else "-", "", "")
+    console.print(table)
+    if summaries[0]["score_note"]:
+        console.print(f"[yellow]{summaries[0]['score_note']}[/] (the dataset has no "
+                      "ref_min_score / ref_max_score)")
+    console.print(f"runs written under {out}/")

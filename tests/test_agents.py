@@ -1,0 +1,159 @@
+"""The agent contract, for every registered algorithm and a toy agent from outside offbench."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import pytest
+import torch
+
+from offbench.agents import ALGOS, config_options, get_algo, make_config
+from offbench.errors import OffbenchError
+from tests._agent_fixtures import tiny_batch_source
+
+EXTERNAL = "tests._agent_fixtures:ToyAgent"
+ALL = [*ALGOS, EXTERNAL]
+OBS_DIM, NUM_ACTIONS = 4, 3
+
+
+def _make(name: str, seed: int = 0, **extra):
+    cls = get_algo(name)
+    names = {o["name"] for o in config_options(cls.Config)}
+    wanted = {"hidden": (32, 32), "batch_size": 32, "rnd_updates": 50, "rnd_hidden": (32,),
+              "seed": seed, **extra}
+    cfg = make_config(cls, {k: v for k, v in wanted.items() if k in names})
+    torch.manual_seed(seed)
+    agent = cls(cfg, OBS_DIM, NUM_ACTIONS)
+    data = tiny_batch_source(obs_dim=OBS_DIM, num_actions=NUM_ACTIONS)
+    gen = torch.Generator().manual_seed(seed)
+    if callable(getattr(agent, "pretrain", None)):
+        agent.pretrain(data, gen)
+    return agent, data, gen
+
+
+def _run(agent, data, gen, n: int) -> list[dict[str, float]]:
+    return [{k: float(v) for k, v in agent.update(data.sample(32, gen)).items()}
+            for _ in range(n)]
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_update_returns_finite_float_metrics_with_a_loss(name):
+    agent, data, gen = _make(name)
+    metrics = agent.update(data.sample(32, gen))
+    assert "loss" in metrics
+    for key, value in metrics.items():
+        if isinstance(value, torch.Tensor):
+            assert value.ndim == 0 and not value.requires_grad, key
+        assert math.isfinite(float(value)), key
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_act_and_q_values_shapes(name):
+    agent, data, _ = _make(name)
+    obs = data.obs[:7]
+    q = agent.q_values(obs)
+    a = agent.act(obs)
+    assert q.shape == (7, NUM_ACTIONS)
+    assert a.shape == (7,) and a.dtype == torch.int64
+    assert ((a >= 0) & (a < NUM_ACTIONS)).all()
+    assert agent.act(obs.numpy().astype("float64")).tolist() == a.tolist()  # numpy from envs
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_state_dict_round_trip_gives_identical_actions(name):
+    agent, data, gen = _make(name, seed=0)
+    _run(agent, data, gen, 30)
+    buf = io.BytesIO()
+    torch.save(agent.state_dict(), buf)
+    buf.seek(0)
+    clone, _, _ = _make(name, seed=1)
+    obs = torch.randn(200, OBS_DIM, generator=torch.Generator().manual_seed(5))
+    assert not torch.equal(clone.q_values(obs), agent.q_values(obs))
+    clone.load_state_dict(torch.load(buf, weights_only=False))
+    assert torch.equal(clone.act(obs), agent.act(obs))
+    assert torch.equal(clone.q_values(obs), agent.q_values(obs))
+    # optimizer state came along too: both continue identically
+    g1, g2 = torch.Generator().manual_seed(9), torch.Generator().manual_seed(9)
+    assert _run(agent, data, g1, 5) == _run(clone, data, g2, 5)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_same_seed_gives_identical_metrics(name):
+    first = _run(*_make(name, seed=3), 25)
+    second = _run(*_make(name, seed=3), 25)
+    other = _run(*_make(name, seed=4), 25)
+    assert first == second
+    assert first != other
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_a_few_hundred_updates_reduce_the_loss(name):
+    agent, data, gen = _make(name, lr=1e-3) if name in ALGOS else _make(name)
+    losses = [m["loss"] for m in _run(agent, data, gen, 300)]
+    assert sum(losses[-30:]) / 30 < 0.7 * sum(losses[:30]) / 30
+
+
+def test_loading_another_agents_state_is_one_clear_error():
+    dql, _, _ = _make("dql")
+    iql, _, _ = _make("iql")
+    with pytest.raises(OffbenchError, match="another agent"):
+        iql.load_state_dict(dql.state_dict())
+    small, _, _ = _make("dql", hidden=(8,))
+    with pytest.raises(OffbenchError, match="network size"):
+        small.load_state_dict(dql.state_dict())
+
+
+def test_unknown_algo_gets_did_you_mean():
+    with pytest.raises(OffbenchError, match="Did you mean 'diql'"):
+        get_algo("diqll")
+
+
+@pytest.mark.parametrize("path, match", [
+    ("no_such_module_xyz:Agent", "cannot import"),
+    ("tests._agent_fixtures:Missing", "has no 'Missing'"),
+    ("tests._agent_fixtures:heuristic_action", "not an agent class"),
+])
+def test_bad_external_paths_are_clear(path, match):
+    with pytest.raises(OffbenchError, match=match):
+        get_algo(path)
+
+
+def test_entry_point_plugins_are_found(monkeypatch):
+    import offbench.agents as agents
+
+    monkeypatch.setattr(agents, "_plugins", lambda: {"toy": EXTERNAL})
+    assert agents.get_algo("toy").__name__ == "ToyAgent"
+    assert "toy" in agents.algo_names()
+
+
+def test_make_config_parses_and_validates():
+    cls = get_algo("diql")
+    cfg = make_config(cls, {"hidden": "64,64", "lr": "1e-3", "huber": "true",
+                            "alpha_norm": "dataset", "rnd_updates": "7"})
+    assert (cfg.hidden, cfg.lr, cfg.huber, cfg.alpha_norm, cfg.rnd_updates) == (
+        (64, 64), 1e-3, True, "dataset", 7)
+    with pytest.raises(OffbenchError, match="Did you mean 'expectile'"):
+        make_config(cls, {"expectle": "0.8"})
+    with pytest.raises(OffbenchError, match="choose one of batch, dataset"):
+        make_config(cls, {"alpha_norm": "running"})
+    with pytest.raises(OffbenchError, match="expected a float"):
+        make_config(cls, {"lr": "fast"})
+    with pytest.raises(OffbenchError, match="--steps must be a positive integer"):
+        make_config(cls, {"num_updates": 0})
+
+
+def test_every_option_has_help():
+    for name in ALGOS:
+        for o in config_options(get_algo(name).Config):
+            assert o["help"], f"{name}.{o['name']} has no help"
+
+
+def test_diql_dataset_alpha_norm_clips_to_unit_interval():
+    agent, data, _ = _make("diql", alpha_norm="dataset")
+    lo, hi = float(agent.rnd.alpha_lo), float(agent.rnd.alpha_hi)
+    assert 0 <= lo < hi
+    alpha, dist = agent.alpha(data.obs, data.actions)
+    assert torch.allclose(alpha, ((dist - lo) / (hi - lo)).clamp(0, 1))
+    far_alpha, _ = agent.alpha(data.obs * 100, data.actions)
+    assert far_alpha.mean() > alpha.mean()
