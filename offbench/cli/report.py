@@ -1,0 +1,201 @@
+"""`offbench leaderboard build`, `offbench compare`, `offbench qerror`: runs -> tables, figures."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from offbench.cli import app
+from offbench.cli._common import console, fail, print_json
+from offbench.report import GRID_DATASET
+
+leaderboard_app = typer.Typer(
+    help="Build the leaderboards/ tables and learning curves from recorded runs.",
+    no_args_is_help=True,
+)
+app.add_typer(leaderboard_app, name="leaderboard")
+
+def _split(values: list[str] | None) -> list[str]:
+    """`--algo a,b --algo c` -> [a, b, c] (order kept, duplicates dropped)."""
+    out: list[str] = []
+    for v in values or []:
+        out += [x.strip() for x in v.split(",") if x.strip() and x.strip() not in out]
+    return out
+
+
+def _overrides(set_: list[str] | None, steps: int | None, eval_every: int | None,
+               eval_episodes: int | None) -> dict[str, str | int]:
+    from offbench.cli.eval import parse_sets
+
+    out: dict[str, str | int] = dict(parse_sets(set_ or []))
+    for key, value in (("num_updates", steps), ("eval_every", eval_every),
+                       ("eval_episodes", eval_episodes)):
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def _f(x: float | None, nd: int = 1) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def _pm(mean: float | None, std: float | None, nd: int = 2) -> str:
+    if mean is None:
+        return "-"
+    return f"{mean:.{nd}f}" if std is None else f"{mean:.{nd}f} ± {std:.{nd}f}"
+
+
+@leaderboard_app.command("build")
+def build_cmd(
+    runs: Annotated[str, typer.Option("--runs", help="Folder of run directories "
+                                      "(as written by `offbench eval --out`).")] = "leaderboards/runs",
+    out: Annotated[str, typer.Option("--out", help="Folder for the tables and figures.")] = "leaderboards",
+    dataset: Annotated[list[str] | None, typer.Option(
+        "--dataset", help="Rebuild only this dataset's files (repeatable); the README "
+        "summary is always rebuilt.")] = None,
+    window: Annotated[int, typer.Option("--window", help="Moving-average window over "
+                                        "evaluations for the curves.")] = 5,
+    reps: Annotated[int, typer.Option("--reps", help="Bootstrap resamples for CIs.")] = 2000,
+    no_curves: Annotated[bool, typer.Option("--no-curves", help="Skip the PNG figures.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
+) -> None:
+    """Rebuild per-dataset tables (.md/.csv/.json), curves (.png) and README.md from runs.
+
+    Incomplete runs and runs on another version of a dataset (sha256 differs from the
+    catalog) are left out and listed. Example: offbench leaderboard build --runs runs/
+    """
+    from offbench.report.leaderboard import build_leaderboards
+
+    if reps < 100:
+        fail(f"--reps must be at least 100 bootstrap resamples, got {reps}")
+    result = build_leaderboards(runs, out, datasets=dataset, window=window, reps=reps,
+                                curves=not no_curves)
+    if json_out:
+        print_json(result)
+        return
+    console.print(f"built {len(result['datasets'])} leaderboard(s) from {result['included']} "
+                  f"run(s) into {out}/ ({len(result['written'])} files)")
+    for e in result["excluded"]:
+        console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+
+
+@app.command("compare")
+def compare_cmd(
+    algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms, e.g. "
+                                       "diql,iql or mypkg.mod:MyAgent,diql (every pair, in this order).")],
+    dataset: Annotated[list[str] | None, typer.Option(
+        "--dataset", help="Dataset id (repeatable; default: every dataset with runs).")] = None,
+    runs: Annotated[str, typer.Option("--runs", help="Folder of run directories.")] = "leaderboards/runs",
+    run_missing: Annotated[bool, typer.Option(
+        "--run-missing", help="Train missing algorithm x dataset x seed runs first.")] = False,
+    seeds: Annotated[str, typer.Option("--seeds", help="Seeds for --run-missing: 0-4, 0,2,5.")] = "0-4",
+    steps: Annotated[int | None, typer.Option("--steps", help="Updates per run for "
+                                              "--run-missing (num_updates).")] = None,
+    eval_every: Annotated[int | None, typer.Option("--eval-every", help="For --run-missing.")] = None,
+    eval_episodes: Annotated[int | None, typer.Option("--eval-episodes",
+                                                      help="For --run-missing.")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Agent option key=value for --run-missing (repeatable).")] = None,
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print Markdown tables.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
+) -> None:
+    """Side-by-side final scores with IQM CIs, P(A beats B) and the CI of the difference.
+
+    Example: offbench compare --algos diql,iql,dql --dataset offbench/cartpole/dqlrnd-v0
+    """
+    from offbench.report.compare import compare, render_markdown
+    from offbench.report.compare import run_missing as train_missing
+
+    names = _split([algos])
+    if run_missing:
+        from offbench.train import parse_seeds
+
+        train_missing(runs, names, dataset or [], parse_seeds(seeds),
+                      _overrides(set_, steps, eval_every, eval_episodes), quiet=json_out)
+    doc = compare(runs, names, dataset)
+    if json_out:
+        print_json(doc)
+        return
+    if markdown:
+        typer.echo(render_markdown(doc), nl=False)
+        return
+    for d in doc["datasets"]:
+        table = Table(title=f"{d['dataset_id']}: final {d['score']}")
+        for col in ("algorithm", "seeds", "mean ± std", "IQM [95% CI]"):
+            table.add_column(col, justify="left" if col == "algorithm" else "right")
+        for row in d["rows"]:
+            if not row["n_seeds"]:
+                table.add_row(row["algo"], "0", "no runs", "")
+                continue
+            table.add_row(row["algo"], str(row["n_seeds"]), _pm(row["mean"], row["std"], 1),
+                          f"{_f(row['iqm'])} [{_f(row['iqm_ci'][0])}, {_f(row['iqm_ci'][1])}]")
+        console.print(table)
+        if d["pairs"]:
+            pairs = Table(title="pairwise")
+            for col in ("A vs B", "P(A > B)", "mean(A) - mean(B) [95% CI]"):
+                pairs.add_column(col, justify="left" if col == "A vs B" else "right")
+            for p in d["pairs"]:
+                pairs.add_row(f"{p['a']} vs {p['b']}", _f(p["p_a_beats_b"], 2),
+                              f"{_f(p['diff_mean'])} [{_f(p['diff_ci'][0])}, "
+                              f"{_f(p['diff_ci'][1])}]")
+            console.print(pairs)
+        for e in d["excluded"]:
+            console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+    for p in doc["overall"]:
+        console.print(f"across {p['datasets']} dataset(s): P({p['a']} > {p['b']}) = "
+                      f"{p['p_a_beats_b']:.2f}")
+    if doc["missing"]:
+        console.print(f"[yellow]no runs of {', '.join(doc['missing'])}[/]; pass --run-missing "
+                      "with --dataset to train them")
+
+
+@app.command("qerror")
+def qerror_cmd(
+    algo: Annotated[list[str] | None, typer.Option(
+        "--algo", help="Algorithm(s), repeatable or comma-separated (default: dql, cql, "
+        "iql, diql).")] = None,
+    seeds: Annotated[str, typer.Option("--seeds", help="Seeds: 0-4, 0,2,5.")] = "0-4",
+    dataset: Annotated[str, typer.Option("--dataset", help="A grid-world dataset id.")] = GRID_DATASET,
+    runs: Annotated[str, typer.Option("--runs", help="Folder of run directories (existing "
+                                      "complete runs are reused).")] = "leaderboards/runs",
+    out: Annotated[str, typer.Option("--out", help="Folder for gridworld-qerror.*")] = "leaderboards",
+    steps: Annotated[int | None, typer.Option("--steps", help="Updates per run.")] = None,
+    eval_every: Annotated[int | None, typer.Option("--eval-every",
+                                                   help="Evaluate every K updates.")] = None,
+    eval_episodes: Annotated[int | None, typer.Option("--eval-episodes",
+                                                      help="Greedy episodes per evaluation.")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Agent option key=value (repeatable; applied to the algorithms that "
+        "have it).")] = None,
+    no_figure: Annotated[bool, typer.Option("--no-figure", help="Skip the heat map.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
+) -> None:
+    """Grid world: Q error against exact Q* per algorithm, in- and out-of-dataset (Table 1).
+
+    Example: offbench qerror --algo dql,cql,iql,diql --seeds 0-4
+    """
+    from offbench.report.qerror import DEFAULT_ALGOS, METRICS, run_qerror
+    from offbench.train import parse_seeds
+
+    names = _split(algo) or list(DEFAULT_ALGOS)
+    doc = run_qerror(names, parse_seeds(seeds), dataset_id=dataset, runs_dir=runs, out=out,
+                     overrides=_overrides(set_, steps, eval_every, eval_episodes),
+                     figure=not no_figure, quiet=json_out)
+    if json_out:
+        print_json(doc)
+        return
+    p = doc["pairs"]
+    table = Table(title=f"Q error on {doc['dataset']['id']} ({p['in_dataset']} in-dataset, "
+                  f"{p['out_of_dataset']} out-of-dataset pairs)")
+    table.add_column("algorithm")
+    for key in METRICS:
+        table.add_column(key.replace("_", " "), justify="right")
+    for row in doc["rows"]:
+        table.add_row(row["algo"], *[_pm(row[k]["mean"], row[k]["std"]) for k in METRICS])
+    console.print(table)
+    console.print("total = sum abs(Q - Q*), over = mean (Q - Q*); in / out = pairs in / not in "
+                  "the dataset; mean ± std over seeds", highlight=False)
+    console.print(f"written to {out}/gridworld-qerror.md, .csv, .json"
+                  + ("" if no_figure else ", .png"))

@@ -1,0 +1,165 @@
+"""`offbench compare`: algorithms side by side on recorded runs, with honest uncertainty.
+
+Per dataset and algorithm: final score mean ± std, IQM with a 95% bootstrap CI. Per
+pair (A, B), in the order given: P(A > B) = Mann-Whitney U / (n_A n_B) over seeds
+(ties 1/2) and a 95% bootstrap CI of mean(A) - mean(B). Across datasets with
+reference scores, P(A > B) is averaged over the datasets both were run on (rliable's
+"average probability of improvement"). An external method is named as
+``package.module:Class``, exactly as it was passed to ``offbench eval``.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+from offbench.errors import OffbenchError, did_you_mean
+from offbench.report import stats
+from offbench.report.runs_index import Run, RunIndex, scan_runs
+
+
+def _r(x: float | None) -> float | None:
+    return None if x is None else round(float(x), 4)
+
+
+def select(index: RunIndex, dataset_id: str, algo: str) -> list[Run]:
+    """Runs of ``algo`` (its registered name, or its folder name) on ``dataset_id``."""
+    folder = algo.replace(":", ".").replace("/", "_")
+    return sorted((r for r in index.runs if r.dataset_id == dataset_id
+                   and (r.algo == algo or r.path.parent.name == folder)), key=lambda r: r.seed)
+
+
+def _score(run: Run, kind: str) -> float:
+    return run.final_normalized if kind == "normalized" else run.final_return
+
+
+def compare(
+    runs_dir: str | Path,
+    algos: list[str],
+    datasets: list[str] | None = None,
+    *,
+    expected_sha: dict[str, str] | None = None,
+    reps: int = stats.DEFAULT_REPS,
+    seed: int = stats.DEFAULT_SEED,
+    lookup: bool = True,
+) -> dict[str, Any]:
+    """The comparison as a JSON-able dict (see the module docstring)."""
+    if len(algos) < 2:
+        raise OffbenchError("compare needs at least two algorithms: --algos A,B[,C...]")
+    index = scan_runs(runs_dir, expected_sha=expected_sha, lookup=lookup)
+    known = sorted({r.algo for r in index.runs})
+    missing = [a for a in algos if not any(select(index, d, a) for d in index.datasets())]
+    if len(missing) == len(algos):
+        raise OffbenchError(
+            f"no complete runs of {', '.join(algos)} under {runs_dir}."
+            f"{did_you_mean(algos[0], known)} Known: {', '.join(known) or 'none'}; "
+            "pass --run-missing to train them"
+        )
+    if datasets is None:
+        datasets = [d for d in index.datasets() if any(select(index, d, a) for a in algos)]
+    else:
+        unknown = [d for d in datasets if d not in index.datasets()]
+        if unknown and not any(select(index, d, a) for d in datasets for a in algos):
+            raise OffbenchError(
+                f"no runs on dataset {unknown[0]} under {runs_dir}."
+                f"{did_you_mean(unknown[0], index.datasets())} Pass --run-missing to train them"
+            )
+    per_dataset = []
+    for did in datasets:
+        groups = {a: select(index, did, a) for a in algos}
+        present = [r for rs in groups.values() for r in rs]
+        kind = "normalized" if present and all(
+            r.final_normalized is not None for r in present) else "return"
+        rows = []
+        for algo, rs in groups.items():
+            if not rs:
+                rows.append({"algo": algo, "n_seeds": 0})
+                continue
+            scores = [_score(r, kind) for r in rs]
+            m, s = stats.mean_std(scores)
+            lo, hi = stats.stratified_bootstrap_ci(scores, stats.iqm, reps=reps, seed=seed)
+            rows.append({"algo": algo, "n_seeds": len(rs), "seeds": [r.seed for r in rs],
+                         "mean": _r(m), "std": _r(s), "iqm": _r(stats.iqm(scores)),
+                         "iqm_ci": [_r(lo), _r(hi)], "per_seed": [_r(v) for v in scores],
+                         "num_updates": sorted({r.num_updates for r in rs})})
+        pairs = []
+        for a, b in combinations(algos, 2):
+            if not groups[a] or not groups[b]:
+                continue
+            xa = [_score(r, kind) for r in groups[a]]
+            xb = [_score(r, kind) for r in groups[b]]
+            lo, hi = stats.difference_ci(xa, xb, reps=reps, seed=seed)
+            pairs.append({"a": a, "b": b, "p_a_beats_b": _r(stats.probability_of_improvement(xa, xb)),
+                          "diff_mean": _r(sum(xa) / len(xa) - sum(xb) / len(xb)),
+                          "diff_ci": [_r(lo), _r(hi)]})
+        per_dataset.append({
+            "dataset_id": did, "score": kind, "rows": rows, "pairs": pairs,
+            "excluded": [e.as_dict() for e in index.excluded_for(did)
+                         if any(e.algo == a or e.path.split("/")[1] ==
+                                a.replace(":", ".").replace("/", "_") for a in algos)],
+        })
+    overall = []
+    for a, b in combinations(algos, 2):
+        ps = [p["p_a_beats_b"] for d in per_dataset if d["score"] == "normalized"
+              for p in d["pairs"] if p["a"] == a and p["b"] == b]
+        if ps:
+            overall.append({"a": a, "b": b, "p_a_beats_b": _r(sum(ps) / len(ps)),
+                            "datasets": len(ps)})
+    return {"runs": str(runs_dir), "algos": algos, "datasets": per_dataset,
+            "overall": overall, "missing": missing,
+            "statistics": f"percentile bootstrap, {reps} resamples, RNG seed {seed}"}
+
+
+def run_missing(
+    runs_dir: str | Path,
+    algos: list[str],
+    datasets: list[str],
+    seeds: list[int],
+    overrides: dict[str, Any],
+    quiet: bool = True,
+) -> None:
+    """Train the algorithm x dataset x seed runs not yet under ``runs_dir`` (reusing the rest)."""
+    from offbench.data import catalog_entries, load_dataset
+    from offbench.report.training import ensure_runs, options_for
+
+    if not datasets:
+        raise OffbenchError("--run-missing needs at least one --dataset to train on")
+    per_algo = options_for(algos, overrides)
+    for did in datasets:
+        dataset = load_dataset(did, download=did in catalog_entries())
+        for algo in algos:
+            ensure_runs(algo, dataset, seeds, runs_dir, per_algo[algo], quiet)
+
+
+def render_markdown(doc: dict[str, Any]) -> str:
+    """The comparison as Markdown tables (what the CLI prints, minus colour)."""
+    def f(x: float | None, nd: int = 1) -> str:
+        return "n/a" if x is None else f"{x:.{nd}f}"
+
+    lines = []
+    for d in doc["datasets"]:
+        lines += [f"## `{d['dataset_id']}` (final {d['score']})", "",
+                  "| algorithm | seeds | mean ± std | IQM [95% CI] |", "| --- | --- | --- | --- |"]
+        for row in d["rows"]:
+            if not row["n_seeds"]:
+                lines.append(f"| {row['algo']} | 0 | no runs | |")
+                continue
+            lines.append(f"| {row['algo']} | {row['n_seeds']} | {f(row['mean'])} ± "
+                         f"{f(row['std'])} | {f(row['iqm'])} [{f(row['iqm_ci'][0])}, "
+                         f"{f(row['iqm_ci'][1])}] |")
+        if d["pairs"]:
+            lines += ["", "| A vs B | P(A > B) | mean(A) - mean(B) [95% CI] |",
+                      "| --- | --- | --- |"]
+            for p in d["pairs"]:
+                lines.append(f"| {p['a']} vs {p['b']} | {f(p['p_a_beats_b'], 2)} | "
+                             f"{f(p['diff_mean'])} [{f(p['diff_ci'][0])}, {f(p['diff_ci'][1])}] |")
+        for e in d["excluded"]:
+            lines.append(f"- excluded `{e['path']}`: {e['reason']}")
+        lines.append("")
+    if doc["overall"]:
+        lines += ["## across datasets (mean P(A > B) over datasets with reference scores)", "",
+                  "| A vs B | P(A > B) | datasets |", "| --- | --- | --- |"]
+        lines += [f"| {p['a']} vs {p['b']} | {f(p['p_a_beats_b'], 2)} | {p['datasets']} |"
+                  for p in doc["overall"]]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,92 @@
+"""Learning-curve figures (the paper's Figures 9-11), drawn headless with matplotlib's Agg.
+
+Per algorithm: each seed's evaluation returns are smoothed by a trailing moving average
+over evaluations (``stats.moving_average``), then averaged over seeds; the shaded band is
+a 95% bootstrap CI of that mean over seeds at every evaluation point. Seeds are aligned
+on the updates all of them evaluated at.
+"""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from offbench.report import stats  # noqa: E402
+from offbench.report.runs_index import Run, RunIndex  # noqa: E402
+
+# A fixed palette in a fixed order keeps each algorithm's colour the same in every figure.
+COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
+          "#7f7f7f", "#bcbd22", "#17becf"]
+BUILTIN_ORDER = ["dql", "cql", "iql", "diql", "bc"]
+# PNG metadata Matplotlib would stamp (its version) is dropped, so rebuilds are byte-identical.
+PNG_METADATA = {"Software": None}
+
+
+def ordered(algos: list[str]) -> list[str]:
+    """Built-in algorithms in the paper's order, then the others alphabetically."""
+    return [a for a in BUILTIN_ORDER if a in algos] + sorted(set(algos) - set(BUILTIN_ORDER))
+
+
+def seed_curves(runs: list[Run], key: str, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(updates, smoothed values (seeds, points)) on the updates every seed evaluated at."""
+    common = sorted(set.intersection(*({e["update"] for e in r.evals} for r in runs)))
+    rows = []
+    for r in runs:
+        by_update = {e["update"]: e.get(key) for e in r.evals}
+        rows.append(stats.moving_average([by_update[u] for u in common], window))
+    return np.asarray(common, dtype=np.int64), np.asarray(rows, dtype=np.float64)
+
+
+def mean_band(values: np.ndarray, reps: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Mean over seeds and a 95% percentile-bootstrap band of it, per point."""
+    n = values.shape[0]
+    rng = np.random.default_rng(seed)
+    boot = values[rng.integers(0, n, size=(reps, n))].mean(axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
+    return values.mean(axis=0), lo, hi
+
+
+def plot_dataset(index: RunIndex, dataset_id: str, window: int = 5, reps: int = 1000,
+                 seed: int = 0) -> bytes:
+    """PNG bytes of one dataset's learning curves: return (and normalized score) vs updates."""
+    algos = ordered(index.algos(dataset_id))
+    runs = {a: index.select(dataset_id, a) for a in algos}
+    with_norm = bool(algos) and all(
+        e.get("normalized") is not None for rs in runs.values() for r in rs for e in r.evals)
+    panels = [("mean_return", "evaluation return")]
+    if with_norm:
+        panels.append(("normalized", "normalized score"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), dpi=100,
+                             squeeze=False)
+    for ax, (key, label) in zip(axes[0], panels, strict=True):
+        for i, algo in enumerate(algos):
+            rs = runs[algo]
+            updates, values = seed_curves(rs, key, window)
+            if updates.size == 0:
+                continue
+            mid, lo, hi = mean_band(values, reps, seed)
+            color = COLORS[i % len(COLORS)]
+            ax.plot(updates, mid, color=color, lw=1.8, label=f"{algo} (n={len(rs)})")
+            ax.fill_between(updates, lo, hi, color=color, alpha=0.2, lw=0)
+        ax.set_xlabel("gradient updates")
+        ax.set_ylabel(f"{label} (moving avg, window {window})")
+        ax.grid(alpha=0.3)
+        if algos:
+            ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{dataset_id}: mean over seeds, shaded 95% bootstrap CI")
+    fig.tight_layout()
+    return figure_png(fig)
+
+
+def figure_png(fig) -> bytes:
+    """Render and close a figure; PNG bytes with no version metadata."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata=PNG_METADATA)
+    plt.close(fig)
+    return buf.getvalue()

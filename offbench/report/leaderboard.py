@@ -1,0 +1,386 @@
+"""Leaderboard tables from run directories: per dataset Markdown, CSV, JSON and a curve PNG.
+
+Files, for a dataset id ``ns/name-vN`` (slug ``ns__name-vN``, the runs' folder name):
+
+    <out>/<slug>.md  .csv  .json  .png     one dataset's table, data and learning curves
+    <out>/README.md                         summary across datasets + aggregate IQM
+
+Every number is a function of the run files alone (no timestamps, sorted keys, fixed
+float formats, a seeded bootstrap, PNGs without a Software tag), so rebuilding from the
+same runs gives byte-identical files. Files are written to a temp name and renamed, all
+under one lock (``<out>/.lock``): two ``eval`` runs finishing at once serialize their
+updates and a reader never sees a half-written table.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Iterable
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from filelock import FileLock
+
+from offbench.errors import OffbenchError
+from offbench.report import stats
+from offbench.report.runs_index import Run, RunIndex, scan_runs
+
+KIND = "offbench-leaderboard/1"
+README = "README.md"
+LOCK = ".lock"
+DEFAULT_WINDOW = 5
+REGENERATE = "python scripts/make_leaderboards.py"
+STATS_NOTE = (
+    "Final score = the last evaluation of each seed. mean ± std: sample std (ddof=1) over "
+    "seeds. IQM: mean of the middle 50% of seeds (fractional weights at the quartiles). "
+    "95% CI: percentile bootstrap, {reps} resamples of seeds, RNG seed {seed}. "
+    "Best = best evaluation of each seed (secondary, optimistic)."
+)
+
+
+def slug(dataset_id: str) -> str:
+    """The file and folder name of a dataset id (what ``run_path`` uses)."""
+    return dataset_id.replace("/", "__")
+
+
+def _r(x: float | None, nd: int = 4) -> float | None:
+    """Round for the JSON files, so tables do not depend on the last float bit."""
+    return None if x is None or not np.isfinite(x) else round(float(x), nd)
+
+
+def _fmt(x: float | None, nd: int = 1) -> str:
+    return "n/a" if x is None else f"{x:.{nd}f}"
+
+
+def atomic_write(path: Path, data: bytes | str) -> None:
+    """Write to a temp file in the same folder, then rename over ``path``."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(raw)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide committed tables from other users
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def dump_json(obj: Any) -> str:
+    return json.dumps(obj, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
+
+
+@contextmanager
+def locked(out: Path):
+    """Hold ``<out>/.lock`` (across processes) while a build writes."""
+    out.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(out / LOCK)):
+        yield
+
+
+def _unique(values: Iterable[Any]) -> list[Any]:
+    """Distinct non-None values in a fixed order (lists and dicts too, compared as JSON)."""
+    seen = {json.dumps(v, sort_keys=True, default=str): v for v in values if v is not None}
+
+    def order(key: str) -> tuple:
+        v = seen[key]
+        is_number = isinstance(v, int | float) and not isinstance(v, bool)
+        return (0, v, "") if is_number else (1, 0, key)
+
+    return [seen[k] for k in sorted(seen, key=order)]
+
+
+def score_kind(runs: list[Run]) -> str:
+    """'normalized' when every run has a normalized final score, else 'return'."""
+    return "normalized" if runs and all(r.final_normalized is not None for r in runs) else "return"
+
+
+def algo_row(algo: str, runs: list[Run], kind: str, out: Path, reps: int,
+             seed: int) -> dict[str, Any]:
+    """One leaderboard row: final score statistics over the seeds of one algorithm."""
+    finals = [r.final_normalized if kind == "normalized" else r.final_return for r in runs]
+    bests = [b for b in (r.best_normalized if kind == "normalized" else r.best_return
+                         for r in runs) if b is not None]
+    raw = [r.final_return for r in runs]
+    m, s = stats.mean_std(finals)
+    lo, hi = stats.stratified_bootstrap_ci(finals, stats.iqm, reps=reps, seed=seed)
+    rm, rs = stats.mean_std(raw)
+    bm, bs = stats.mean_std(bests) if bests else (None, None)
+    ups = [r.updates_per_s for r in runs if r.updates_per_s is not None]
+    wall = [r.wall_time_s for r in runs if r.wall_time_s is not None]
+    group = runs[0].path.parent
+    return {
+        "algo": algo,
+        "seeds": [r.seed for r in runs],
+        "n_seeds": len(runs),
+        "num_updates": _unique(r.num_updates for r in runs),
+        "final": {"mean": _r(m), "std": _r(s), "iqm": _r(stats.iqm(finals)),
+                  "iqm_ci": [_r(lo), _r(hi)], "per_seed": [_r(v) for v in finals]},
+        "final_return": {"mean": _r(rm), "std": _r(rs), "per_seed": [_r(v) for v in raw]},
+        "best": {"mean": _r(bm), "std": _r(bs)},
+        "updates_per_s": _r(float(np.mean(ups)), 1) if ups else None,
+        "wall_time_s": _r(float(np.mean(wall)), 1) if wall else None,
+        "configs": Path(os.path.relpath(group, out)).as_posix(),
+        "algo_class": _unique(r.config.get("algo_class") for r in runs),
+    }
+
+
+def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.DEFAULT_REPS,
+                seed: int = stats.DEFAULT_SEED) -> dict[str, Any]:
+    """Everything one dataset's table says, as a JSON-able dict."""
+    runs = [r for r in index.runs if r.dataset_id == dataset_id]
+    kind = score_kind(runs)
+    rows = [algo_row(a, index.select(dataset_id, a), kind, out, reps, seed)
+            for a in index.algos(dataset_id)]
+    rows.sort(key=lambda row: (-row["final"]["iqm"], row["algo"]))
+    info = index.datasets_info[dataset_id].as_dict()
+    protocols = [r.protocol for r in runs]
+    protocol = {key: _unique(p.get(key) for p in protocols)
+                for key in sorted({k for p in protocols for k in p})}
+    return {
+        "kind": KIND,
+        "dataset": info,
+        "score": kind,
+        "protocol": protocol,
+        "offbench_versions": _unique(r.config.get("offbench_version") for r in runs),
+        "git_commits": _unique(r.config.get("git_commit") for r in runs),
+        "statistics": STATS_NOTE.format(reps=reps, seed=seed),
+        "rows": rows,
+        "excluded": [e.as_dict() for e in index.excluded_for(dataset_id)],
+    }
+
+
+def _listing(values: list[Any]) -> str:
+    return ", ".join(str(v) for v in values) if values else "unknown"
+
+
+def render_markdown(doc: dict[str, Any]) -> str:
+    """One dataset's leaderboard as Markdown (header, table, excluded runs)."""
+    ds, proto = doc["dataset"], doc["protocol"]
+    unit = "normalized score" if doc["score"] == "normalized" else "return (no reference scores)"
+    lines = [
+        f"# Leaderboard: `{ds['dataset_id']}`",
+        "",
+        "Generated by `offbench leaderboard build` from the recorded runs; do not edit by hand.",
+        "",
+        f"- dataset sha256: `{ds['sha256']}` (checked against: {ds['sha_source']})",
+        f"- environment: `{ds['env_id']}`",
+        f"- reference scores: random (ref_min_score) = {_fmt(ds['ref_min_score'], 2)}"
+        f" ({ds['ref_min_source'] or 'source not recorded'});"
+        f" expert (ref_max_score) = {_fmt(ds['ref_max_score'], 2)}"
+        f" ({ds['ref_max_source'] or 'source not recorded'})",
+        f"- protocol: {_listing(proto.get('num_updates', []))} updates, evaluation every "
+        f"{_listing(proto.get('eval_every', []))} updates with "
+        f"{_listing(proto.get('eval_episodes', []))} greedy episodes; "
+        f"final score = last evaluation",
+        f"- offbench version: {_listing(doc['offbench_versions'])}; "
+        f"commit: {_listing(doc['git_commits'])}",
+        f"- statistics: {doc['statistics']}",
+        "",
+        f"Scores are the final {unit}.",
+        "",
+        "| algorithm | final (mean ± std) | IQM [95% CI] | seeds | updates | final return "
+        "| best (secondary) | updates/s | configs |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in doc["rows"]:
+        f, raw, best = row["final"], row["final_return"], row["best"]
+        lines.append(
+            f"| {row['algo']} | {_fmt(f['mean'])} ± {_fmt(f['std'])} "
+            f"| {_fmt(f['iqm'])} [{_fmt(f['iqm_ci'][0])}, {_fmt(f['iqm_ci'][1])}] "
+            f"| {row['n_seeds']} | {_listing(row['num_updates'])} "
+            f"| {_fmt(raw['mean'])} ± {_fmt(raw['std'])} | {_fmt(best['mean'])} "
+            f"| {_fmt(row['updates_per_s'], 0)} | [runs]({row['configs']}/) |"
+        )
+    if not doc["rows"]:
+        lines.append("| (no complete runs) | | | | | | | | |")
+    lines += ["", f"![learning curves]({slug(ds['dataset_id'])}.png)", ""]
+    lines += excluded_section(doc["excluded"])
+    return "\n".join(lines) + "\n"
+
+
+def excluded_section(excluded: list[dict[str, Any]]) -> list[str]:
+    if not excluded:
+        return ["Excluded runs: none."]
+    lines = ["## Excluded runs (not averaged in)", ""]
+    lines += [f"- `{e['path']}`: {e['reason']}" for e in excluded]
+    return lines
+
+
+CSV_COLUMNS = [
+    "dataset_id", "dataset_sha256", "score", "algo", "n_seeds", "seeds", "num_updates",
+    "final_mean", "final_std", "final_iqm", "final_iqm_ci_low", "final_iqm_ci_high",
+    "final_return_mean", "final_return_std", "best_mean", "best_std", "updates_per_s",
+    "wall_time_s", "configs",
+]
+
+
+def render_csv(doc: dict[str, Any]) -> str:
+    """One row per algorithm, flat columns (see ``CSV_COLUMNS``)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for row in doc["rows"]:
+        f = row["final"]
+        cells = [
+            doc["dataset"]["dataset_id"], doc["dataset"]["sha256"], doc["score"], row["algo"],
+            row["n_seeds"], " ".join(map(str, row["seeds"])),
+            " ".join(map(str, row["num_updates"])), f["mean"], f["std"], f["iqm"],
+            f["iqm_ci"][0], f["iqm_ci"][1], row["final_return"]["mean"],
+            row["final_return"]["std"], row["best"]["mean"], row["best"]["std"],
+            row["updates_per_s"], row["wall_time_s"], row["configs"],
+        ]
+        writer.writerow(["" if c is None else c for c in cells])
+    return buf.getvalue()
+
+
+def aggregate(docs: list[dict[str, Any]], reps: int, seed: int) -> dict[str, dict[str, Any]]:
+    """Per algorithm: IQM over all its normalized final scores, CI stratified by dataset."""
+    per_algo: dict[str, list[list[float]]] = {}
+    for doc in docs:
+        if doc["score"] != "normalized":
+            continue
+        for row in doc["rows"]:
+            per_algo.setdefault(row["algo"], []).append(row["final"]["per_seed"])
+    out = {}
+    for algo, strata in per_algo.items():
+        lo, hi = stats.stratified_bootstrap_ci(strata, stats.iqm, reps=reps, seed=seed)
+        pooled = [v for s in strata for v in s]
+        out[algo] = {"iqm": _r(stats.iqm(pooled)), "iqm_ci": [_r(lo), _r(hi)],
+                     "datasets": len(strata), "runs": len(pooled)}
+    return out
+
+
+def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
+                  extra: list[str] | None = None) -> str:
+    """The summary across datasets: IQM [95% CI] per algorithm and dataset, plus aggregate."""
+    docs = sorted(docs, key=lambda d: d["dataset"]["dataset_id"])
+    agg = aggregate(docs, reps, seed)
+    normalized = [d for d in docs if d["score"] == "normalized"]
+    algos = sorted({row["algo"] for d in docs for row in d["rows"]},
+                   key=lambda a: (-(agg.get(a, {}).get("iqm") or -np.inf), a))
+    lines = [
+        "# offbench leaderboards",
+        "",
+        "Generated by `offbench leaderboard build`; do not edit by hand. Each cell is the IQM "
+        "of the final normalized score over seeds with its 95% stratified-bootstrap CI "
+        "(raw return where a dataset has no reference scores); click a dataset for "
+        "mean ± std, seeds, updates, curves and the runs' configs.",
+        "",
+        f"Statistics: {STATS_NOTE.format(reps=reps, seed=seed)} The aggregate IQM pools "
+        f"every seed of every dataset with reference scores ({len(normalized)} here), "
+        "resampling seeds within each dataset.",
+        "",
+        f"Regenerate everything (runs, Q-error table, these files): `{REGENERATE}` (the "
+        "protocol is the constants at its top); only the tables: `offbench leaderboard build`.",
+        "",
+    ]
+    header = ["algorithm"] + [
+        f"[{d['dataset']['dataset_id']}]({slug(d['dataset']['dataset_id'])}.md)" for d in docs
+    ] + ["aggregate IQM [95% CI]"]
+    lines += ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for algo in algos:
+        cells = [algo]
+        for d in docs:
+            row = next((r for r in d["rows"] if r["algo"] == algo), None)
+            if row is None:
+                cells.append("-")
+                continue
+            f = row["final"]
+            cells.append(f"{_fmt(f['iqm'])} [{_fmt(f['iqm_ci'][0])}, {_fmt(f['iqm_ci'][1])}] "
+                         f"(n={row['n_seeds']})")
+        a = agg.get(algo)
+        cells.append("-" if a is None else
+                     f"{_fmt(a['iqm'])} [{_fmt(a['iqm_ci'][0])}, {_fmt(a['iqm_ci'][1])}] "
+                     f"({a['datasets']}/{len(normalized)} datasets)")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Protocol per dataset:", ""]
+    for d in docs:
+        p = d["protocol"]
+        lines.append(
+            f"- `{d['dataset']['dataset_id']}` (sha256 `{str(d['dataset']['sha256'])[:12]}`): "
+            f"{_listing(p.get('num_updates', []))} updates, eval every "
+            f"{_listing(p.get('eval_every', []))}, {_listing(p.get('eval_episodes', []))} "
+            f"episodes; score: {d['score']}"
+        )
+    lines.append("")
+    lines += list(extra or [])
+    excluded = [e for d in docs for e in d["excluded"]]
+    lines += excluded_section(excluded)
+    return "\n".join(lines) + "\n"
+
+
+def read_docs(out: Path) -> list[dict[str, Any]]:
+    """The per-dataset JSON documents already in ``out``."""
+    docs = []
+    for path in sorted(out.glob("*.json")):
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(doc, dict) and doc.get("kind") == KIND:
+            docs.append(doc)
+    return docs
+
+
+def build_leaderboards(
+    runs: str | Path,
+    out: str | Path,
+    *,
+    datasets: list[str] | None = None,
+    expected_sha: dict[str, str] | None = None,
+    window: int = DEFAULT_WINDOW,
+    reps: int = stats.DEFAULT_REPS,
+    seed: int = stats.DEFAULT_SEED,
+    curves: bool = True,
+    lookup: bool = True,
+) -> dict[str, Any]:
+    """Rebuild the leaderboard files of ``datasets`` (default: every dataset with runs).
+
+    The README is rebuilt from every per-dataset JSON in ``out``, so updating one
+    dataset (as ``eval`` does after a run) keeps the summary whole. Returns what was
+    written and which runs were excluded.
+    """
+    from offbench.report import curves as curve_mod
+
+    runs, out = Path(runs), Path(out)
+    if window < 1:
+        raise OffbenchError(f"--window must be a positive number of evaluations, got {window}")
+    index = scan_runs(runs, expected_sha=expected_sha, lookup=lookup)
+    todo = sorted(datasets) if datasets is not None else index.datasets()
+    written: list[str] = []
+    with locked(out):
+        for did in todo:
+            if did not in index.datasets_info:
+                continue
+            doc = dataset_doc(index, did, out, reps, seed)
+            base = out / slug(did)
+            atomic_write(base.with_suffix(".json"), dump_json(doc))
+            atomic_write(base.with_suffix(".csv"), render_csv(doc))
+            atomic_write(base.with_suffix(".md"), render_markdown(doc))
+            written += [f"{slug(did)}.{ext}" for ext in ("json", "csv", "md")]
+            if curves:
+                png = curve_mod.plot_dataset(index, did, window=window, reps=min(reps, 1000),
+                                             seed=seed)
+                atomic_write(base.with_suffix(".png"), png)
+                written.append(f"{slug(did)}.png")
+        extra = []
+        if (out / "gridworld-qerror.md").exists():
+            extra = ["Grid-world Q error against exact Q* (the paper's Table 1): "
+                     "[gridworld-qerror.md](gridworld-qerror.md)", ""]
+        atomic_write(out / README, render_readme(read_docs(out), reps, seed, extra))
+        written.append(README)
+    return {
+        "runs": str(runs), "out": str(out), "written": written,
+        "included": len(index.runs),
+        "excluded": [e.as_dict() for e in index.excluded if e.dataset_id in todo],
+        "datasets": todo,
+    }

@@ -1,0 +1,295 @@
+"""Reads run directories (layout: :mod:`offbench.train.runs`) and decides which runs count.
+
+A run counts only when it is complete (``summary.json`` exists with status "complete"
+and at least one evaluation) and was trained on the dataset the catalog (or the local
+store) knows under that id, byte for byte (same sha256). Anything else is excluded and
+listed with the reason, never averaged in.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from offbench.errors import OffbenchError
+from offbench.train import runs as runfiles
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+@dataclass
+class Run:
+    """One complete, included seed of one algorithm on one dataset."""
+
+    path: Path
+    dataset_id: str
+    algo: str
+    seed: int
+    config: dict[str, Any]
+    summary: dict[str, Any]
+    evals: list[dict[str, Any]]
+
+    @property
+    def dataset_sha256(self) -> str | None:
+        return _sha_of(self.config, self.summary)
+
+    @property
+    def num_updates(self) -> int:
+        return int(self.summary.get("num_updates") or self.evals[-1]["update"])
+
+    @property
+    def final_return(self) -> float:
+        return float(self.evals[-1]["mean_return"])
+
+    @property
+    def final_normalized(self) -> float | None:
+        v = self.evals[-1].get("normalized")
+        return None if v is None else float(v)
+
+    @property
+    def best_normalized(self) -> float | None:
+        vals = [e.get("normalized") for e in self.evals]
+        return None if any(v is None for v in vals) else float(max(vals))
+
+    @property
+    def best_return(self) -> float:
+        return float(max(e["mean_return"] for e in self.evals))
+
+    @property
+    def updates_per_s(self) -> float | None:
+        v = self.summary.get("updates_per_s")
+        return None if v is None else float(v)
+
+    @property
+    def wall_time_s(self) -> float | None:
+        v = self.summary.get("wall_time_s")
+        return None if v is None else float(v)
+
+    @property
+    def protocol(self) -> dict[str, Any]:
+        cfg = self.config.get("config", {})
+        proto = dict(self.config.get("protocol", {}))
+        for key in ("num_updates", "eval_every", "eval_episodes"):
+            proto.setdefault(key, cfg.get(key, self.config.get(key)))
+        proto["num_updates"] = self.num_updates
+        return proto
+
+
+@dataclass
+class Excluded:
+    """A run directory left out of every table, and why."""
+
+    path: str
+    dataset_id: str | None
+    algo: str | None
+    seed: int | None
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"path": self.path, "dataset_id": self.dataset_id, "algo": self.algo,
+                "seed": self.seed, "reason": self.reason}
+
+
+@dataclass
+class DatasetInfo:
+    """What a leaderboard header says about a dataset: checksum and reference scores."""
+
+    dataset_id: str
+    sha256: str | None
+    sha_source: str
+    env_id: str | None = None
+    ref_min_score: float | None = None
+    ref_max_score: float | None = None
+    ref_min_source: str | None = None
+    ref_max_source: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(vars(self))
+
+
+@dataclass
+class RunIndex:
+    """Included runs grouped by dataset and algorithm, plus the excluded ones."""
+
+    root: Path
+    runs: list[Run]
+    excluded: list[Excluded]
+    datasets_info: dict[str, DatasetInfo] = field(default_factory=dict)
+
+    def datasets(self) -> list[str]:
+        return sorted({r.dataset_id for r in self.runs} | {
+            e.dataset_id for e in self.excluded if e.dataset_id})
+
+    def algos(self, dataset_id: str) -> list[str]:
+        return sorted({r.algo for r in self.runs if r.dataset_id == dataset_id})
+
+    def select(self, dataset_id: str, algo: str) -> list[Run]:
+        return sorted((r for r in self.runs if r.dataset_id == dataset_id and r.algo == algo),
+                      key=lambda r: r.seed)
+
+    def excluded_for(self, dataset_id: str) -> list[Excluded]:
+        return [e for e in self.excluded if e.dataset_id == dataset_id]
+
+    def relpath(self, path: Path) -> str:
+        return Path(path).relative_to(self.root).as_posix()
+
+
+def _sha_of(config: dict, summary: dict | None) -> str | None:
+    ds = config.get("dataset") if isinstance(config.get("dataset"), dict) else {}
+    return (ds.get("sha256") or config.get("dataset_sha256")
+            or (summary or {}).get("dataset_sha256"))
+
+
+def _dataset_id_of(config: dict, summary: dict | None, folder: str) -> str:
+    ds = config.get("dataset") if isinstance(config.get("dataset"), dict) else {}
+    return (ds.get("id") or config.get("dataset_id") or (summary or {}).get("dataset_id")
+            or folder.replace("__", "/"))
+
+
+def _seed_of(config: dict, folder: str) -> int | None:
+    seed = config.get("config", {}).get("seed", config.get("seed"))
+    if seed is None and folder.startswith("seed") and folder[4:].isdigit():
+        seed = int(folder[4:])
+    return None if seed is None else int(seed)
+
+
+def _catalog_file_sha(entry: dict) -> str | None:
+    files = entry.get("files", {})
+    info = files.get("data.h5") or next(iter(files.values()), {})
+    return info.get("sha256") if isinstance(info, dict) else None
+
+
+def lookup_dataset(dataset_id: str) -> DatasetInfo | None:
+    """The catalog's (else the local store's) sha256 and reference scores for an id."""
+    from offbench.data import catalog_entries, store
+
+    try:
+        entry = catalog_entries().get(dataset_id)
+    except (OSError, ValueError, OffbenchError):
+        entry = None
+    source, fields, sha = None, {}, None
+    if entry:
+        # the catalog keeps reference scores at the top of an entry and in its metadata
+        source, sha = "catalog", _catalog_file_sha(entry)
+        fields = {**entry.get("metadata", {}), **entry}
+    else:
+        try:
+            manifest = store.read_manifest(store.dataset_dir(dataset_id))
+        except OffbenchError:
+            manifest = None
+        if manifest:
+            source, fields = "installed dataset", manifest.get("metadata", {})
+            sha = manifest.get("files", {}).get(store.DATA_FILE, {}).get("sha256")
+    if source is None:
+        return None
+    return DatasetInfo(
+        dataset_id, sha, source, env_id=fields.get("env_id"),
+        ref_min_score=fields.get("ref_min_score"), ref_max_score=fields.get("ref_max_score"),
+        ref_min_source=fields.get("ref_min_source"), ref_max_source=fields.get("ref_max_source"),
+    )
+
+
+def _info_from_runs(dataset_id: str, configs: list[dict], sha: str | None,
+                    source: str) -> DatasetInfo:
+    ds = next((c["dataset"] for c in configs if isinstance(c.get("dataset"), dict)), {})
+    return DatasetInfo(
+        dataset_id, sha, source, env_id=ds.get("env_id"),
+        ref_min_score=ds.get("ref_min_score"), ref_max_score=ds.get("ref_max_score"),
+        ref_min_source=ds.get("ref_min_source"), ref_max_source=ds.get("ref_max_source"),
+    )
+
+
+def _run_dirs(root: Path) -> list[Path]:
+    """``<root>/<dataset>/<algo>/seed<k>/`` folders, skipping hidden (temp) ones."""
+    found = []
+    for d in sorted(root.glob("*/*/*")):
+        rel = d.relative_to(root).parts
+        if d.is_dir() and not any(p.startswith(".") for p in rel):
+            found.append(d)
+    return found
+
+
+def scan_runs(
+    root: str | Path,
+    expected_sha: dict[str, str] | None = None,
+    lookup: bool = True,
+) -> RunIndex:
+    """Read every run under ``root``; include the complete ones on the expected dataset.
+
+    ``expected_sha`` maps a dataset id to the sha256 its runs must have been trained on
+    (tests pass it; otherwise the catalog, then the installed store is asked, when
+    ``lookup``). With no reference at all, runs must agree with the majority of their
+    dataset's complete runs, and the header says the checksum is unverified.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise OffbenchError(
+            f"no runs folder at '{root}'; train some with `offbench eval --out {root}` "
+            "or pass --runs DIR"
+        )
+    index = RunIndex(root=root, runs=[], excluded=[])
+    candidates: list[Run] = []
+    for d in _run_dirs(root):
+        rel = d.relative_to(root).as_posix()
+        config = _read_json(d / runfiles.CONFIG)
+        if not isinstance(config, dict):
+            index.excluded.append(Excluded(rel, d.parts[-3].replace("__", "/"), d.parts[-2],
+                                           _seed_of({}, d.name), "no readable config.json"))
+            continue
+        summary = _read_json(d / runfiles.SUMMARY)
+        did = _dataset_id_of(config, summary, d.parts[-3])
+        algo = str(config.get("algo") or d.parts[-2])
+        seed = _seed_of(config, d.name)
+        evals = [e for e in runfiles.read_jsonl(d / runfiles.EVALS) if "mean_return" in e]
+        reason = None
+        if not isinstance(summary, dict):
+            reason = "incomplete: no summary.json (still running, interrupted or failed)"
+        elif summary.get("status") != "complete":
+            reason = f"incomplete: summary status is {summary.get('status')!r}"
+        elif not evals:
+            reason = "incomplete: no evaluations in evals.jsonl"
+        if reason:
+            index.excluded.append(Excluded(rel, did, algo, seed, reason))
+            continue
+        candidates.append(Run(d, did, algo, -1 if seed is None else seed, config, summary, evals))
+
+    by_dataset: dict[str, list[Run]] = {}
+    for run in candidates:
+        by_dataset.setdefault(run.dataset_id, []).append(run)
+    for did in sorted(set(by_dataset) | {e.dataset_id for e in index.excluded if e.dataset_id}):
+        group = by_dataset.get(did, [])
+        configs = [r.config for r in group]
+        if expected_sha and did in expected_sha:
+            info = _info_from_runs(did, configs, expected_sha[did], "given")
+        else:
+            info = lookup_dataset(did) if lookup else None
+            if info is not None:
+                base = _info_from_runs(did, configs, info.sha256, info.sha_source)
+                for key, value in base.as_dict().items():
+                    if getattr(info, key) is None:
+                        setattr(info, key, value)
+            else:
+                shas = Counter(r.dataset_sha256 for r in group)
+                top = max(sorted(shas, key=str), key=lambda s: shas[s]) if shas else None
+                info = _info_from_runs(did, configs, top, "runs (not verified: dataset is "
+                                       "neither in the catalog nor installed)")
+        index.datasets_info[did] = info
+        for run in group:
+            if info.sha256 is not None and run.dataset_sha256 != info.sha256:
+                index.excluded.append(Excluded(
+                    index.relpath(run.path), did, run.algo, run.seed,
+                    f"dataset sha256 {str(run.dataset_sha256)[:12]} differs from "
+                    f"{info.sha_source} {info.sha256[:12]} (another version of the data)"))
+            else:
+                index.runs.append(run)
+    index.runs.sort(key=lambda r: (r.dataset_id, r.algo, r.seed))
+    index.excluded.sort(key=lambda e: e.path)
+    return index

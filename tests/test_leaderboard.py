@@ -1,0 +1,228 @@
+"""The leaderboard builder on synthetic run directories with known scores."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import threading
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+from typer.testing import CliRunner
+
+from offbench.cli import app
+from offbench.errors import OffbenchError
+from offbench.report import scan_runs
+from offbench.report.leaderboard import build_leaderboards, slug
+from tests._report_fixtures import DS, DS2, EXPECTED_SHA, SHA_B, make_board, make_run
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def board(tmp_path):
+    runs = tmp_path / "runs"
+    finals = make_board(runs)
+    return runs, tmp_path / "leaderboards", finals
+
+
+def _doc(out, dataset_id=DS):
+    return json.loads((out / f"{slug(dataset_id)}.json").read_text())
+
+
+def test_scan_excludes_incomplete_and_other_dataset_version(board):
+    runs, _, _ = board
+    index = scan_runs(runs, expected_sha=EXPECTED_SHA)
+    assert len(index.runs) == 12
+    reasons = {e.path: e.reason for e in index.excluded}
+    assert set(reasons) == {"test__synth__cart-v0/dql/seed5", "test__synth__cart-v0/diql/seed7"}
+    assert "incomplete" in reasons["test__synth__cart-v0/dql/seed5"]
+    assert "sha256" in reasons["test__synth__cart-v0/diql/seed7"]
+    assert [r.seed for r in index.select(DS, "diql")] == [0, 1, 2, 3, 4]
+
+
+def test_table_values_are_the_hand_computed_statistics(board):
+    runs, out, finals = board
+    result = build_leaderboards(runs, out, expected_sha=EXPECTED_SHA, curves=False)
+    assert result["included"] == 12 and len(result["excluded"]) == 2
+    doc = _doc(out)
+    rows = {r["algo"]: r for r in doc["rows"]}
+    assert [r["algo"] for r in doc["rows"]] == ["diql", "dql"]  # ranked by IQM
+    dql, diql = rows["dql"]["final"], rows["diql"]["final"]
+    assert dql["per_seed"] == finals["dql"] == [10.0, 20.0, 30.0, 40.0, 50.0]
+    assert dql["mean"] == 30.0 and dql["std"] == pytest.approx(np.std(finals["dql"], ddof=1),
+                                                               abs=1e-4)
+    assert dql["iqm"] == pytest.approx(0.3 * 20 + 0.4 * 30 + 0.3 * 40)
+    # the outlier seed (95) barely moves the IQM: 0.3 * 35 + 0.4 * 45 + 0.3 * 55
+    assert diql["iqm"] == pytest.approx(45.0) and diql["mean"] == pytest.approx(51.0)
+    assert diql["iqm_ci"][0] <= diql["iqm"] <= diql["iqm_ci"][1]
+    assert rows["diql"]["n_seeds"] == 5  # the seed on the other dataset version is not in
+    assert rows["dql"]["final_return"]["mean"] == 60.0  # normalized = return / 2
+    assert rows["dql"]["num_updates"] == [300] and rows["dql"]["updates_per_s"] == 1000.0
+    assert rows["dql"]["configs"] == "../runs/test__synth__cart-v0/dql"
+    assert doc["dataset"]["sha256"] == EXPECTED_SHA[DS]
+    assert doc["protocol"]["eval_every"] == [100] and doc["protocol"]["eval_episodes"] == [2]
+    assert {e["path"] for e in doc["excluded"]} == {"test__synth__cart-v0/dql/seed5",
+                                                    "test__synth__cart-v0/diql/seed7"}
+    # a dataset without reference scores is scored by raw return, and says so
+    doc2 = _doc(out, DS2)
+    assert doc2["score"] == "return" and doc2["rows"][0]["final"]["per_seed"] == [-20.0, -10.0]
+
+
+def test_markdown_csv_and_readme(board):
+    runs, out, _ = board
+    build_leaderboards(runs, out, expected_sha=EXPECTED_SHA, curves=False)
+    md = (out / f"{slug(DS)}.md").read_text()
+    assert f"`{EXPECTED_SHA[DS]}`" in md
+    assert "synthetic random" in md and "synthetic expert" in md  # reference sources
+    assert "300 updates, evaluation every 100 updates with 2 greedy episodes" in md
+    assert "commit: c0ffee" in md and "offbench version: 0.1.0" in md
+    assert "| dql | 30.0 ± 15.8 | 30.0 [" in md
+    assert "`test__synth__cart-v0/dql/seed5`: incomplete" in md
+    assert "`test__synth__cart-v0/diql/seed7`: dataset sha256" in md
+    assert "[runs](../runs/test__synth__cart-v0/dql/)" in md
+    rows = list(csv.DictReader(io.StringIO((out / f"{slug(DS)}.csv").read_text())))
+    assert [(r["algo"], float(r["final_iqm"])) for r in rows] == [("diql", 45.0), ("dql", 30.0)]
+    assert rows[1]["seeds"] == "0 1 2 3 4"
+    readme = (out / "README.md").read_text()
+    assert f"[{DS}]({slug(DS)}.md)" in readme and f"[{DS2}]({slug(DS2)}.md)" in readme
+    assert "| diql | 45.0 [" in readme and "(1/1 datasets)" in readme
+    assert "python scripts/make_leaderboards.py" in readme
+    assert "diql/seed7" in readme  # excluded runs are listed in the summary too
+
+
+def test_rebuild_is_byte_identical_and_leaves_no_temp_files(board):
+    runs, out, _ = board
+    build_leaderboards(runs, out, expected_sha=EXPECTED_SHA)
+    first = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    build_leaderboards(runs, out, expected_sha=EXPECTED_SHA)
+    second = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert first == second
+    assert {f"{slug(DS)}.{e}" for e in ("md", "csv", "json", "png")} <= set(first)
+    assert not [n for n in first if n.endswith(".tmp")]
+
+
+def test_curve_png_is_non_trivial(board):
+    runs, out, _ = board
+    build_leaderboards(runs, out, expected_sha=EXPECTED_SHA)
+    png = out / f"{slug(DS)}.png"
+    assert png.stat().st_size > 20_000
+    img = mpimg.imread(png)
+    assert img.shape[0] >= 300 and img.shape[1] >= 800  # two panels: return, normalized
+    assert img[..., :3].std() > 0.05  # not a blank canvas
+    # a dataset without reference scores gets one panel
+    assert mpimg.imread(out / f"{slug(DS2)}.png").shape[1] < img.shape[1]
+
+
+def test_without_a_reference_sha_the_majority_decides_and_it_is_said(board):
+    runs, out, _ = board
+    index = scan_runs(runs)  # no catalog entry, nothing installed: unverified
+    assert any("differs" in e.reason for e in index.excluded)
+    assert "not verified" in index.datasets_info[DS].sha_source
+
+
+def test_installed_dataset_sha_is_the_reference(tmp_path):
+    from offbench.data import store
+    from tests._data_fixtures import write_hand_built
+
+    did = write_hand_built("test/hand/built-v0", ref_min_source="measured")
+    sha = store.read_manifest(store.dataset_dir(did))["files"]["data.h5"]["sha256"]
+    runs = tmp_path / "runs"
+    make_run(runs, "dql", 0, [1.0, 2.0], dataset_id=did, sha=sha)
+    make_run(runs, "dql", 1, [1.0, 3.0], dataset_id=did, sha=SHA_B)
+    index = scan_runs(runs)
+    assert [r.seed for r in index.runs] == [0]
+    assert index.datasets_info[did].sha_source == "installed dataset"
+    assert [e.seed for e in index.excluded] == [1]
+
+
+def test_updating_one_dataset_keeps_the_summary_whole(board):
+    runs, out, _ = board
+    build_leaderboards(runs, out, expected_sha=EXPECTED_SHA, curves=False)
+    make_run(runs, "cql", 0, [10.0, 20.0])
+    build_leaderboards(runs, out, datasets=[DS], expected_sha=EXPECTED_SHA, curves=False)
+    readme = (out / "README.md").read_text()
+    assert "| cql |" in readme and DS2 in readme
+
+
+def test_concurrent_builds_serialize(board):
+    runs, out, _ = board
+    errors = []
+
+    def build():
+        try:
+            build_leaderboards(runs, out, expected_sha=EXPECTED_SHA, curves=False)
+        except Exception as exc:  # noqa: BLE001 - surfaced below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=build) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert _doc(out)["rows"][0]["algo"] == "diql"
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_cli_build_and_errors(board, tmp_path):
+    runs, out, _ = board
+    res = runner.invoke(app, ["leaderboard", "build", "--runs", str(runs), "--out", str(out),
+                              "--no-curves"])
+    assert res.exit_code == 0, res.output
+    assert "excluded" in res.output and "dql/seed5" in res.output
+    assert (out / "README.md").exists()
+    res = runner.invoke(app, ["leaderboard", "build", "--runs", str(runs), "--out", str(out),
+                              "--no-curves", "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["included"] == 12
+    res = runner.invoke(app, ["leaderboard", "build", "--runs", str(tmp_path / "nope")])
+    assert res.exit_code == 2 and "no runs folder" in res.output
+    res = runner.invoke(app, ["leaderboard", "build", "--runs", str(runs), "--window", "0"])
+    assert res.exit_code == 2 and "--window" in res.output
+    with pytest.raises(OffbenchError):
+        scan_runs(tmp_path / "missing")
+
+
+def test_regeneration_script_smoke_then_byte_identical_rebuild(tmp_path):
+    """scripts/make_leaderboards.py end to end on a tiny budget; rebuilding from its runs
+    reproduces its tables byte for byte (what makes committed leaderboards checkable)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tests._report_fixtures import GRID_DS, write_grid_dataset
+
+    write_grid_dataset()
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_leaderboards.py"
+    runs, out = tmp_path / "runs", tmp_path / "lb"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--smoke", "--datasets", "--grid-dataset", GRID_DS,
+         "--algos", "dql", "--runs", str(runs), "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "regenerated" in proc.stdout and "wall time" in proc.stdout
+    base = slug(GRID_DS)
+    made = {n: (out / n).read_bytes() for n in (f"{base}.md", f"{base}.csv", f"{base}.json",
+                                                f"{base}.png", "README.md")}
+    assert b"gridworld-qerror.md" in made["README.md"]
+    assert (out / "gridworld-qerror.md").exists() and (runs / base / "dql" / "seed0").is_dir()
+    build_leaderboards(runs, out)
+    assert {n: (out / n).read_bytes() for n in made} == made
+
+
+def test_catalog_sha_and_reference_sources_are_used(board, monkeypatch):
+    runs, out, _ = board
+    entry = {"files": {"data.h5": {"sha256": EXPECTED_SHA[DS], "size": 1},
+                       "manifest.json": {"sha256": "m" * 64, "size": 1}},
+             "env_id": "CartPole-v1", "ref_min_score": 0.0, "ref_max_score": 200.0,
+             "ref_min_source": "catalog: random policy", "ref_max_source": "catalog: expert",
+             "metadata": {}}
+    monkeypatch.setattr("offbench.data.catalog_entries", lambda: {DS: entry})
+    build_leaderboards(runs, out, curves=False)
+    doc = _doc(out)
+    assert doc["dataset"]["sha_source"] == "catalog"
+    assert doc["dataset"]["ref_min_source"] == "catalog: random policy"
+    assert sorted(e["seed"] for e in doc["excluded"]) == [5, 7]
