@@ -100,11 +100,13 @@ def info_cmd(
     for name, f in (info.get("files") or {}).items():
         add(f"{name} size", f"{f['size']:,} bytes")
         add(f"{name} sha256", f["sha256"])
-    if "mean_return" in info:
-        add(
-            "episode return",
-            f"mean {info['mean_return']:.2f} (min {info['min_return']:.1f}, max {info['max_return']:.1f})",
+    if info.get("mean_return") is not None:
+        spread = (
+            f" (min {info['min_return']:.1f}, max {info['max_return']:.1f})"
+            if "min_return" in info
+            else ""
         )
+        add("episode return", f"mean {info['mean_return']:.2f}{spread}")
     add("ref_min_score", _ref(meta, "min"))
     add("ref_max_score", _ref(meta, "max"))
     add("algorithm_name", meta.get("algorithm_name"))

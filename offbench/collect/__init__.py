@@ -15,6 +15,10 @@ from offbench.errors import OffbenchError, did_you_mean
 # name -> "module:function" (Gymnasium-style entry points, imported lazily).
 POLICIES: dict[str, str] = {
     "random": "offbench.collect.policies:random_policy",
+    "dqlrnd": "offbench.collect.dqlrnd:collect_dqlrnd",
+    "expert": "offbench.collect.dqlrnd:collect_expert",
+    "medium": "offbench.collect.dqlrnd:collect_medium",
+    "gridworld-uniform": "offbench.collect.gridworld_uniform:collect_gridworld_uniform",
 }
 
 
@@ -73,6 +77,17 @@ def coerce_options(fn: Callable, options: dict[str, str]) -> dict[str, Any]:
                 f"option {key}={raw!r}: expected a {type(default).__name__}"
             ) from None
     return out
+
+
+def _reference_scores(env_id: str) -> dict[str, Any]:
+    """Reference scores for envs offbench documents; none (raw returns) for others,
+    since a made-up expert score would make normalized scores meaningless."""
+    from offbench.data.refscores import reference_scores
+
+    try:
+        return reference_scores(env_id)
+    except OffbenchError:
+        return {}
 
 
 def collect(
@@ -139,6 +154,7 @@ def collect(
             **recipe,
         },
     }
+    meta.update(_reference_scores(env.spec.id))
     meta.update(metadata or {})
     store.write_dataset(
         did,

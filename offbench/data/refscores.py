@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 
-import gymnasium as gym
 import numpy as np
 
 from offbench.errors import OffbenchError
@@ -38,9 +37,9 @@ def random_return(env_id: str, episodes: int = RANDOM_EPISODES) -> float:
 
 @functools.cache
 def _random_return(env_id: str, episodes: int) -> float:
-    import offbench.envs  # noqa: F401  (registers the grid world)
+    from offbench.collect import make_env
 
-    env = gym.make(env_id)
+    env = make_env(env_id)
     rng = np.random.default_rng(0)
     returns = []
     for ep in range(episodes):
@@ -59,9 +58,9 @@ def expert_reference(env_id: str) -> tuple[float, str]:
     """The documented expert return of ``env_id`` and its source."""
     if env_id in EXPERT_REFERENCES:
         return EXPERT_REFERENCES[env_id]
-    import offbench.envs  # noqa: F401
+    from offbench.collect import make_env
 
-    env = gym.make(env_id)
+    env = make_env(env_id)
     inner = env.unwrapped
     env.close()
     if hasattr(inner, "optimal_return"):
