@@ -55,6 +55,7 @@ def main() -> None:
     p.add_argument("--algos", default=",".join(ALGOS))
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as offbench.train does: denormal Adam moments are slow
     data = cartpole_like()
     print(f"torch {torch.__version__}, {args.threads} thread(s), batch 256, 2x256 MLP, obs 4, "
           f"2 actions, best of 3 x {args.updates} updates")

@@ -157,3 +157,30 @@ def test_diql_dataset_alpha_norm_clips_to_unit_interval():
     assert torch.allclose(alpha, ((dist - lo) / (hi - lo)).clamp(0, 1))
     far_alpha, _ = agent.alpha(data.obs * 100, data.actions)
     assert far_alpha.mean() > alpha.mean()
+
+
+def _saved(opt) -> io.BytesIO:
+    buf = io.BytesIO()
+    torch.save(opt.state_dict(), buf)
+    buf.seek(0)
+    return buf
+
+
+def test_fused_adam_fast_path_is_torch_adam_bit_for_bit():
+    from offbench.agents.nets import FusedAdam, mlp
+
+    torch.manual_seed(0)
+    a, b = mlp(4, 2, (16,)), mlp(4, 2, (16,))
+    b.load_state_dict(a.state_dict())
+    ref = torch.optim.Adam(a.parameters(), lr=1e-2, fused=True)
+    fast = FusedAdam(b.parameters(), lr=1e-2, fused=True)
+    for i in range(30):
+        if i == 15:  # a checkpoint round trip in the middle replaces the state tensors
+            fast.load_state_dict(torch.load(_saved(ref), weights_only=False))
+        x = torch.randn(8, 4)
+        for net, opt in ((a, ref), (b, fast)):
+            opt.zero_grad()
+            net(x).pow(2).sum().backward()
+            opt.step()
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+    assert float(fast.state_dict()["state"][0]["step"]) == 30

@@ -61,11 +61,18 @@ class Transitions:
     def __len__(self) -> int:
         return int(self.actions.shape[0])
 
-    def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
-        """Uniform minibatch: one ``randint`` and one gather per field."""
-        idx = torch.randint(
-            len(self), (batch_size,), generator=generator, device=self.actions.device
-        )
+    def sample(self, batch_size: int, generator: torch.Generator | list[torch.Generator]) -> Batch:
+        """Uniform minibatch: one ``randint`` and one gather per field.
+
+        With a list of S generators (one per seed of a batched agent) the fields get a
+        leading seed dim, ``(S, B, ...)``, and row i is exactly what generator i alone draws.
+        """
+        device = self.actions.device
+        if isinstance(generator, list | tuple):
+            idx = torch.stack([torch.randint(len(self), (batch_size,), generator=g,
+                                             device=device) for g in generator])
+        else:
+            idx = torch.randint(len(self), (batch_size,), generator=generator, device=device)
         return Batch(
             self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx],
             self.terminated[idx],
@@ -83,6 +90,12 @@ class Agent(Protocol):
     before the first update, e.g. DIQL's RND predictor) and a ``Config`` class attribute.
     The loop reads ``seed, batch_size, num_updates, eval_every, eval_episodes`` from the
     config, and ``log_every, device, threads`` when present.
+
+    An agent class that sets ``batchable = True`` itself (not inherited: a subclass
+    with a new ``update`` must vouch for it again) also accepts ``num_seeds=S`` in its
+    constructor and then trains S independent seeds at once on ``(S, B, ...)`` batches,
+    returning ``(S,)`` metrics (see :mod:`offbench.agents.batched`); others are trained
+    one seed at a time.
     """
 
     config: Any
@@ -98,55 +111,77 @@ class Agent(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
+# Losses reduce over the last (batch) dim only: a batched agent gets one loss per seed,
+# and sums them for backward, which keeps each seed's gradient exactly its own.
+
+
 def td_loss(pred: Tensor, target: Tensor, huber: bool = False) -> Tensor:
     """Mean squared TD error, or Huber as in DQN's Nature paper."""
-    return F.smooth_l1_loss(pred, target) if huber else F.mse_loss(pred, target)
+    if huber:
+        return F.smooth_l1_loss(pred, target, reduction="none").mean(-1)
+    return (pred - target).pow(2).mean(-1)
 
 
 def expectile_loss(u: Tensor, expectile: float) -> Tensor:
     """IQL's L2_tau(u) = |tau - 1(u < 0)| u^2, averaged (Kostrikov et al., 2022, eq. 5)."""
     weight = torch.abs(expectile - (u < 0).float())
-    return (weight * u.pow(2)).mean()
+    return (weight * u.pow(2)).mean(-1)
+
+
+def pick(values: Tensor, actions: Tensor) -> Tensor:
+    """values[..., a] for each row: Q(s, a_data) from Q(s, .)."""
+    return values.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
 
 class QAgent:
     """Shared core of the built-in agents: Q net, target copy, Adam, acting, state.
 
     Subclasses (one level, never deeper) add their networks in ``__init__`` and write
-    ``update``. Every ``nn.Module`` and optimizer attribute is saved by ``state_dict``.
+    ``update`` with ``dim=-1`` reductions, so the same code trains one seed on ``(B, ...)``
+    batches or ``num_seeds`` stacked seeds on ``(S, B, ...)``. Every ``nn.Module`` and
+    optimizer attribute is saved by ``state_dict``.
     """
 
     Config = AgentConfig
     uses_target = True
 
-    def __init__(self, config: AgentConfig, obs_dim: int, num_actions: int) -> None:
+    def __init__(self, config: AgentConfig, obs_dim: int, num_actions: int,
+                 num_seeds: int | None = None) -> None:
         self.config = config
         self.obs_dim = int(obs_dim)
         self.num_actions = int(num_actions)
+        self.num_seeds = num_seeds
         self.device = torch.device(config.device)
-        self.q = mlp(self.obs_dim, self.num_actions, config.hidden).to(self.device)
+        self.q = self._mlp(self.num_actions, config.hidden)
         self.q_opt = adam(self.q.parameters(), config.lr)
         if self.uses_target:
             self.q_target = frozen_copy(self.q)
         self.updates_done = 0
 
+    def _mlp(self, out_dim: int, hidden, in_dim: int | None = None) -> nn.Module:
+        """An MLP on observations (or ``in_dim`` inputs), stacked when batched, on the device."""
+        net = mlp(self.obs_dim if in_dim is None else in_dim, out_dim, hidden, self.num_seeds)
+        return net.to(self.device)
+
     def _obs(self, obs: Tensor | np.ndarray) -> Tensor:
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return x.reshape(x.shape[0], -1)
+        if self.num_seeds is None:
+            return x.reshape(x.shape[0], -1)
+        return x.reshape(self.num_seeds, x.shape[1], -1)  # (S, N, ...) -> (S, N, obs_dim)
 
     @torch.no_grad()
     def q_values(self, obs: Tensor | np.ndarray) -> Tensor:
-        """Q_theta(s, .) for a batch of observations: (N, A)."""
+        """Q_theta(s, .) for a batch of observations: (N, A), or (S, N, A) when batched."""
         return self.q(self._obs(obs))
 
     @torch.no_grad()
     def act(self, obs: Tensor | np.ndarray) -> Tensor:
-        """Greedy actions argmax_a Q_theta(s, a): (N,) int64."""
-        return self.q_values(obs).argmax(dim=1)
+        """Greedy actions argmax_a Q_theta(s, a): (N,) int64, or (S, N) when batched."""
+        return self.q_values(obs).argmax(dim=-1)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: Tensor) -> None:
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.sum().backward()  # a sum over seeds: seed i's gradient is its own loss's
         optimizer.step()
 
     def _after_update(self) -> None:

@@ -15,14 +15,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from offbench.agents.base import AgentConfig, Batch, QAgent, option, td_loss
+from offbench.agents.base import AgentConfig, Batch, QAgent, option, pick, td_loss
 from offbench.agents.dql import dql_target
 
 
 def cql_penalty(q_all: Tensor, actions: Tensor) -> Tensor:
     """E_s[logsumexp_a Q(s, a) - Q(s, a_data)]: pushes down unseen actions, up seen ones."""
-    q_data = q_all.gather(1, actions[:, None]).squeeze(1)
-    return (torch.logsumexp(q_all, dim=1) - q_data).mean()
+    return (torch.logsumexp(q_all, dim=-1) - pick(q_all, actions)).mean(-1)
 
 
 @dataclass
@@ -34,13 +33,14 @@ class CQL(QAgent):
     """DQN's TD loss plus the CQL(H) regularizer."""
 
     Config = CQLConfig
+    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         with torch.no_grad():
-            q_next = self.q_target(batch.next_obs).amax(1)
+            q_next = self.q_target(batch.next_obs).amax(-1)
             y = dql_target(batch.rewards, batch.terminated, self.config.gamma, q_next)
         q_all = self.q(batch.obs)
-        q = q_all.gather(1, batch.actions[:, None]).squeeze(1)
+        q = pick(q_all, batch.actions)
         td = td_loss(q, y, self.config.huber)
         penalty = cql_penalty(q_all, batch.actions)
         loss = td + self.config.cql_alpha * penalty
@@ -48,5 +48,5 @@ class CQL(QAgent):
         self._after_update()
         return {
             "loss": loss.detach(), "td_loss": td.detach(), "cql_penalty": penalty.detach(),
-            "q_mean": q.detach().mean(),
+            "q_mean": q.detach().mean(-1),
         }

@@ -29,9 +29,10 @@ from offbench.agents.base import (
     Transitions,
     expectile_loss,
     option,
+    pick,
     td_loss,
 )
-from offbench.agents.nets import adam, mlp
+from offbench.agents.nets import adam
 from offbench.agents.rnd import RND, state_action_input
 
 
@@ -47,9 +48,10 @@ def diql_target(
 
 
 def minmax_normalize(x: Tensor) -> Tensor:
-    """(x - min) / (max - min) over the batch. When all distances are equal the batch says
-    nothing about closeness, so alpha = 1: the conservative, IQL end of the target."""
-    lo, hi = x.min(), x.max()
+    """(x - min) / (max - min) over the batch (the last dim: per seed when stacked). When
+    all distances are equal the batch says nothing about closeness, so alpha = 1: the
+    conservative, IQL end of the target."""
+    lo, hi = x.amin(-1, keepdim=True), x.amax(-1, keepdim=True)
     span = hi - lo
     return torch.where(span > 0, (x - lo) / span.clamp_min(1e-30), torch.ones_like(x))
 
@@ -77,15 +79,19 @@ class DIQL(QAgent):
     """IQL's V, a target that trusts Q_hat's max action as far as RND says it is in-data."""
 
     Config = DIQLConfig
+    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
 
-    def __init__(self, config: DIQLConfig, obs_dim: int, num_actions: int) -> None:
-        super().__init__(config, obs_dim, num_actions)
-        self.v = mlp(self.obs_dim, 1, config.hidden).to(self.device)
+    def __init__(self, config: DIQLConfig, obs_dim: int, num_actions: int,
+                 num_seeds: int | None = None) -> None:
+        super().__init__(config, obs_dim, num_actions, num_seeds)
+        self.v = self._mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr)
-        self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out)
+        self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out,
+                       num_seeds)
         self.rnd.to(self.device)
-        self.rnd.register_buffer("alpha_lo", torch.zeros((), device=self.device))
-        self.rnd.register_buffer("alpha_hi", torch.ones((), device=self.device))
+        per_seed = () if num_seeds is None else (num_seeds,)
+        self.rnd.register_buffer("alpha_lo", torch.zeros(per_seed, device=self.device))
+        self.rnd.register_buffer("alpha_hi", torch.ones(per_seed, device=self.device))
         self.rnd_opt = adam(self.rnd.predictor.parameters(), config.rnd_lr)
 
     def pretrain(self, data: Transitions, generator: torch.Generator) -> dict[str, float]:
@@ -103,43 +109,47 @@ class DIQL(QAgent):
         if cfg.alpha_norm == "dataset":
             with torch.no_grad():
                 dist = torch.cat([
-                    self.rnd(state_action_input(data.obs[i:i + 65536],
-                                                data.actions[i:i + 65536], self.num_actions))
+                    self.rnd(self._seeded(state_action_input(
+                        data.obs[i:i + 65536], data.actions[i:i + 65536], self.num_actions)))
                     for i in range(0, len(data), 65536)
-                ])
-            self.rnd.alpha_lo.copy_(dist.min())
-            self.rnd.alpha_hi.copy_(dist.max())
-        return {"rnd_loss": float(loss.detach())}
+                ], dim=-1)
+            self.rnd.alpha_lo.copy_(dist.amin(-1))
+            self.rnd.alpha_hi.copy_(dist.amax(-1))
+        return {"rnd_loss": loss.detach()}
+
+    def _seeded(self, x: Tensor) -> Tensor:
+        """The same dataset rows for every seed of a stacked agent: (N, d) -> (S, N, d)."""
+        return x if self.num_seeds is None else x.expand(self.num_seeds, *x.shape)
 
     def alpha(self, next_obs: Tensor, a_max: Tensor) -> tuple[Tensor, Tensor]:
         """(alpha in [0, 1], raw RND distance) of (s', a_max)."""
         dist = self.rnd(state_action_input(next_obs, a_max, self.num_actions))
         if self.config.alpha_norm == "batch":
             return minmax_normalize(dist), dist
-        span = (self.rnd.alpha_hi - self.rnd.alpha_lo).clamp_min(1e-30)
-        return ((dist - self.rnd.alpha_lo) / span).clamp(0.0, 1.0), dist
+        lo, hi = self.rnd.alpha_lo.unsqueeze(-1), self.rnd.alpha_hi.unsqueeze(-1)
+        return ((dist - lo) / (hi - lo).clamp_min(1e-30)).clamp(0.0, 1.0), dist
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         cfg = self.config
         with torch.no_grad():  # one target pass over s and s' together
-            q_hat_both = self.q_target(torch.cat([batch.obs, batch.next_obs]))
-            q_hat_s, q_hat_next = q_hat_both.split(batch.obs.shape[0])
-            q_hat = q_hat_s.gather(1, batch.actions[:, None]).squeeze(1)
-        v = self.v(batch.obs).squeeze(1)
+            q_hat_both = self.q_target(torch.cat([batch.obs, batch.next_obs], dim=-2))
+            q_hat_s, q_hat_next = q_hat_both.split(batch.obs.shape[-2], dim=-2)
+            q_hat = pick(q_hat_s, batch.actions)
+        v = self.v(batch.obs).squeeze(-1)
         v_loss = expectile_loss(q_hat - v, cfg.expectile)
         self._step(self.v_opt, v_loss)
 
         with torch.no_grad():
-            q_next_max, a_max = q_hat_next.max(dim=1)
-            v_next = self.v(batch.next_obs).squeeze(1)
+            q_next_max, a_max = q_hat_next.max(dim=-1)
+            v_next = self.v(batch.next_obs).squeeze(-1)
             alpha, dist = self.alpha(batch.next_obs, a_max)
             y = diql_target(batch.rewards, batch.terminated, cfg.gamma, v_next, q_next_max, alpha)
-        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+        q = pick(self.q(batch.obs), batch.actions)
         q_loss = td_loss(q, y, cfg.huber)
         self._step(self.q_opt, q_loss)
         self._after_update()
         return {
             "loss": v_loss.detach() + q_loss.detach(), "v_loss": v_loss.detach(),
-            "td_loss": q_loss.detach(), "q_mean": q.detach().mean(),
-            "alpha_mean": alpha.mean(), "rnd_dist": dist.mean(),
+            "td_loss": q_loss.detach(), "q_mean": q.detach().mean(-1),
+            "alpha_mean": alpha.mean(-1), "rnd_dist": dist.mean(-1),
         }

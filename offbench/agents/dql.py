@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from offbench.agents.base import AgentConfig, Batch, QAgent, td_loss
+from offbench.agents.base import AgentConfig, Batch, QAgent, pick, td_loss
 
 
 def dql_target(r: Tensor, d: Tensor, gamma: float, q_next_max: Tensor) -> Tensor:
@@ -24,13 +24,14 @@ class DQL(QAgent):
     """Offline DQN with a target network."""
 
     Config = AgentConfig
+    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         with torch.no_grad():
-            q_next = self.q_target(batch.next_obs).amax(1)
+            q_next = self.q_target(batch.next_obs).amax(-1)
             y = dql_target(batch.rewards, batch.terminated, self.config.gamma, q_next)
-        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+        q = pick(self.q(batch.obs), batch.actions)
         loss = td_loss(q, y, self.config.huber)
         self._step(self.q_opt, loss)
         self._after_update()
-        return {"loss": loss.detach(), "td_loss": loss.detach(), "q_mean": q.detach().mean()}
+        return {"loss": loss.detach(), "td_loss": loss.detach(), "q_mean": q.detach().mean(-1)}

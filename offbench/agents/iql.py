@@ -20,8 +20,16 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from offbench.agents.base import AgentConfig, Batch, QAgent, expectile_loss, option, td_loss
-from offbench.agents.nets import adam, mlp
+from offbench.agents.base import (
+    AgentConfig,
+    Batch,
+    QAgent,
+    expectile_loss,
+    option,
+    pick,
+    td_loss,
+)
+from offbench.agents.nets import adam
 
 
 def iql_target(r: Tensor, d: Tensor, gamma: float, v_next: Tensor) -> Tensor:
@@ -43,38 +51,40 @@ class IQL(QAgent):
     """Expectile V, Q backed up from V; optional AWR policy extraction."""
 
     Config = IQLConfig
+    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
 
-    def __init__(self, config: IQLConfig, obs_dim: int, num_actions: int) -> None:
-        super().__init__(config, obs_dim, num_actions)
-        self.v = mlp(self.obs_dim, 1, config.hidden).to(self.device)
+    def __init__(self, config: IQLConfig, obs_dim: int, num_actions: int,
+                 num_seeds: int | None = None) -> None:
+        super().__init__(config, obs_dim, num_actions, num_seeds)
+        self.v = self._mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr)
         if config.policy == "awr":
-            self.pi = mlp(self.obs_dim, self.num_actions, config.hidden).to(self.device)
+            self.pi = self._mlp(self.num_actions, config.hidden)
             self.pi_opt = adam(self.pi.parameters(), config.lr)
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         cfg = self.config
         with torch.no_grad():
-            q_hat = self.q_target(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
-        v = self.v(batch.obs).squeeze(1)
+            q_hat = pick(self.q_target(batch.obs), batch.actions)
+        v = self.v(batch.obs).squeeze(-1)
         v_loss = expectile_loss(q_hat - v, cfg.expectile)
         self._step(self.v_opt, v_loss)
 
         with torch.no_grad():
             y = iql_target(batch.rewards, batch.terminated, cfg.gamma,
-                           self.v(batch.next_obs).squeeze(1))
-        q = self.q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+                           self.v(batch.next_obs).squeeze(-1))
+        q = pick(self.q(batch.obs), batch.actions)
         q_loss = td_loss(q, y, cfg.huber)
         self._step(self.q_opt, q_loss)
 
         metrics = {
-            "v_loss": v_loss.detach(), "td_loss": q_loss.detach(), "q_mean": q.detach().mean()
+            "v_loss": v_loss.detach(), "td_loss": q_loss.detach(), "q_mean": q.detach().mean(-1)
         }
         loss = v_loss.detach() + q_loss.detach()
         if cfg.policy == "awr":
             weights = torch.exp(cfg.awr_beta * (q_hat - v.detach())).clamp(max=cfg.awr_clip)
-            logp = F.log_softmax(self.pi(batch.obs), dim=1).gather(1, batch.actions[:, None])
-            pi_loss = -(weights * logp.squeeze(1)).mean()
+            logp = pick(F.log_softmax(self.pi(batch.obs), dim=-1), batch.actions)
+            pi_loss = -(weights * logp).mean(-1)
             self._step(self.pi_opt, pi_loss)
             metrics["pi_loss"] = pi_loss.detach()
             loss = loss + pi_loss.detach()
@@ -86,5 +96,5 @@ class IQL(QAgent):
     def act(self, obs) -> Tensor:
         """argmax of Q, or of the policy head when ``policy=awr``."""
         if self.config.policy == "awr":
-            return self.pi(self._obs(obs)).argmax(dim=1)
-        return self.q_values(obs).argmax(dim=1)
+            return self.pi(self._obs(obs)).argmax(dim=-1)
+        return self.q_values(obs).argmax(dim=-1)

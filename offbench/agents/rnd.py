@@ -24,17 +24,18 @@ from offbench.agents.nets import mlp
 
 def state_action_input(obs: Tensor, actions: Tensor, num_actions: int) -> Tensor:
     """concat(s, onehot(a)): the paper's conditioning of the RND networks on the action."""
-    return torch.cat([obs, F.one_hot(actions, num_actions).to(obs.dtype)], dim=1)
+    return torch.cat([obs, F.one_hot(actions, num_actions).to(obs.dtype)], dim=-1)
 
 
 class RND(nn.Module):
     """Fixed random target f', trained predictor f, and an input normalizer (buffers)."""
 
-    def __init__(self, in_dim: int, hidden: Sequence[int] = (256, 256), out_dim: int = 32) -> None:
+    def __init__(self, in_dim: int, hidden: Sequence[int] = (256, 256), out_dim: int = 32,
+                 seeds: int | None = None) -> None:
         super().__init__()
-        self.target = mlp(in_dim, out_dim, hidden)
+        self.target = mlp(in_dim, out_dim, hidden, seeds)
         self.target.requires_grad_(False)
-        self.predictor = mlp(in_dim, out_dim, hidden)
+        self.predictor = mlp(in_dim, out_dim, hidden, seeds)
         self.register_buffer("mean", torch.zeros(in_dim))
         self.register_buffer("std", torch.ones(in_dim))
 
@@ -44,10 +45,10 @@ class RND(nn.Module):
         self.std.copy_(std.clamp_min(1e-3))
 
     def forward(self, x: Tensor) -> Tensor:
-        """Distance of each row of ``x`` to the training data: (N,)."""
+        """Distance of each row of ``x`` to the training data: (N,), or (S, N) stacked."""
         z = (x - self.mean) / self.std
-        return (self.predictor(z) - self.target(z)).norm(dim=1)
+        return (self.predictor(z) - self.target(z)).norm(dim=-1)
 
     def loss(self, x: Tensor) -> Tensor:
         """Predictor regression loss: mean squared distance."""
-        return self(x).pow(2).mean()
+        return self(x).pow(2).mean(-1)

@@ -95,6 +95,16 @@ def eval_cmd(
     list_options: Annotated[
         bool, typer.Option("--list-options", help="Print the algorithm's options and exit.")
     ] = False,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Worker processes (one torch thread each) "
+                                 "to spread the seeds over (default: one per CPU core when the "
+                                 "budget is large enough to pay for their start-up, else 1).")
+    ] = None,
+    batch_seeds: Annotated[
+        bool | None, typer.Option("--batch-seeds/--no-batch-seeds", help="Train each worker's "
+                                  "seeds as one stacked model (same results as separate runs; "
+                                  "default: on for agents that support it).")
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summaries as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
@@ -114,7 +124,8 @@ def eval_cmd(
     from offbench.train import run_seeds
 
     summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
-                          overwrite=overwrite, quiet=quiet or json_out)
+                          overwrite=overwrite, quiet=quiet or json_out, workers=workers,
+                          batch_seeds=batch_seeds)
     finals = [s["final_return"] for s in summaries]
     norms = [s["final_normalized"] for s in summaries if s["final_normalized"] is not None]
     if json_out:
@@ -126,16 +137,17 @@ def eval_cmd(
         })
         return
     table = Table(title=f"{algo} on {summaries[0]['dataset_id']}")
-    for col in ("algo", "seed", "final return", "normalized", "updates/s", "wall s"):
+    for col in ("algo", "seed", "final return", "normalized", "updates/s", "stacked",
+                "wall s"):
         table.add_column(col, justify="left" if col == "algo" else "right", no_wrap=True)
     for s in summaries:
         table.add_row(algo, str(s["seed"]), _fmt(s["final_return"]), _fmt(s["final_normalized"]),
-                      _fmt(s["updates_per_s"], ".0f"),
+                      _fmt(s["updates_per_s"], ".0f"), str(s.get("stacked_seeds", 1)),
                       _fmt(s["wall_time_s"]))
     if len(summaries) > 1:
         table.add_section()
         table.add_row("mean ± std", f"n={len(summaries)}", _mean_std(finals),
-                      _mean_std(norms) if norms else "-", "", "")
+                      _mean_std(norms) if norms else "-", "", "", "")
     console.print(table)
     if summaries[0]["score_note"]:
         console.print(f"[yellow]{summaries[0]['score_note']}[/] (the dataset has no "

@@ -9,7 +9,7 @@ from __future__ import annotations
 # bundled with the repo); the one place that names it.
 DEFAULT_DATASET = "offbench/cartpole/dqlrnd-v0"
 
-__all__ = ["DEFAULT_DATASET", "parse_seeds", "run_path", "run_seeds", "train"]
+__all__ = ["DEFAULT_DATASET", "parse_seeds", "run_path", "run_seeds", "train", "train_stacked"]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -32,7 +32,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def __getattr__(name: str):
-    if name in ("train", "run_seeds"):
+    if name in ("train", "run_seeds", "train_stacked"):
         from offbench.train import loop
 
         return getattr(loop, name)

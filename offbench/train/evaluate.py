@@ -62,16 +62,60 @@ def evaluate(agent, envs: gym.vector.VectorEnv, seed: int) -> list[float]:
     """Return of the first episode of every sub-env, acting greedily with ``agent.act``.
 
     Sub-env i is reset with ``seed + i``, so repeated evaluations are comparable.
-    Finished sub-envs keep stepping (a vector env steps all at once) but their
-    rewards are ignored.
+    Actions for all sub-envs come from one batched ``agent.act`` per step; a finished
+    sub-env is no longer stepped.
     """
+    return _rollout(agent.act, envs, [seed + i for i in range(envs.num_envs)])
+
+
+def evaluate_stacked(agent, envs: gym.vector.VectorEnv, seeds: list[int]) -> list[list[float]]:
+    """:func:`evaluate` for every seed of a stacked agent at once, in one vector env.
+
+    ``envs`` holds ``len(seeds) * E`` sub-envs; seed k's block of E is reset with
+    ``seeds[k] + i`` exactly as its own evaluation would be, and acted on by slice k.
+    """
+    per = envs.num_envs // len(seeds)
+
+    def act(obs):
+        return agent.act(obs.reshape(len(seeds), per, *obs.shape[1:])).reshape(-1)
+
+    returns = _rollout(act, envs, [s + i for s in seeds for i in range(per)])
+    return [returns[k * per:(k + 1) * per] for k in range(len(seeds))]
+
+
+def _rollout(act, envs: gym.vector.VectorEnv, reset_seeds: list[int]) -> list[float]:
+    """First-episode returns of every sub-env, one batched ``act`` per step for all."""
+    subs = getattr(envs, "envs", None)
+    if subs is None:
+        return _rollout_vector(act, envs, reset_seeds)
+    # A sync vector env's own step also steps finished sub-envs and merges info dicts;
+    # stepping only the live sub-envs directly is ~2x faster with the same episodes.
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(subs, reset_seeds, strict=True)])
+    returns = np.zeros(len(subs), dtype=np.float64)
+    live = list(range(len(subs)))
+    with torch.inference_mode():
+        while live:
+            actions = act(obs)
+            actions = actions.cpu().numpy() if isinstance(actions, torch.Tensor) else actions
+            still = []
+            for i in live:
+                o, reward, term, trunc, _ = subs[i].step(int(actions[i]))
+                obs[i] = o
+                returns[i] += reward
+                if not (term or trunc):
+                    still.append(i)
+            live = still
+    return returns.tolist()
+
+
+def _rollout_vector(act, envs: gym.vector.VectorEnv, reset_seeds: list[int]) -> list[float]:
     n = envs.num_envs
-    obs, _ = envs.reset(seed=[seed + i for i in range(n)])
+    obs, _ = envs.reset(seed=reset_seeds)
     returns = np.zeros(n, dtype=np.float64)
     done = np.zeros(n, dtype=bool)
     with torch.inference_mode():
         while not done.all():
-            actions = agent.act(obs)
+            actions = act(obs)
             actions = actions.cpu().numpy() if isinstance(actions, torch.Tensor) else actions
             obs, reward, term, trunc, _ = envs.step(np.asarray(actions, dtype=np.int64))
             returns += np.where(done, 0.0, reward)

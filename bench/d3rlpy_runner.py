@@ -1,0 +1,141 @@
+"""Runs inside d3rlpy's own venv (see bench/README.md); never imported by offbench.
+
+    scratch/d3rlpy-venv/bin/python bench/d3rlpy_runner.py train --data X.npz --algo dqn
+    scratch/d3rlpy-venv/bin/python bench/d3rlpy_runner.py eval --episodes 100
+
+``train`` times ``fit`` on the arrays offbench exported (same batch, 2x256 MLP, Adam
+lr 3e-4) and prints one JSON line {"updates_per_s": ...}; ``eval`` times d3rlpy's own
+evaluator (``evaluate_qlearning_with_environment``) on CartPole-v1 and prints
+{"env_steps_per_s": ...}. Standard library + d3rlpy only: offbench is not installed here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def build(algo: str, batch: int, hidden: list[int], lr: float, dataset, threads: int):
+    import d3rlpy
+    import torch
+
+    torch.set_num_threads(threads)
+    common = {
+        "batch_size": batch,
+        "learning_rate": lr,
+        "optim_factory": d3rlpy.optimizers.AdamFactory(),
+        "encoder_factory": d3rlpy.models.VectorEncoderFactory(hidden_units=hidden),
+        "gamma": 0.99,
+    }
+    if algo == "dqn":
+        model = d3rlpy.algos.DQNConfig(**common).create(device="cpu:0")
+    else:
+        model = d3rlpy.algos.DiscreteCQLConfig(alpha=1.0, **common).create(device="cpu:0")
+    model.build_with_dataset(dataset)
+    return model
+
+
+def mdp_dataset(path: str):
+    import d3rlpy
+
+    arrays = np.load(path)
+    return d3rlpy.dataset.MDPDataset(
+        observations=arrays["observations"], actions=arrays["actions"].astype(np.int64),
+        rewards=arrays["rewards"], terminals=arrays["terminations"],
+        timeouts=arrays["truncations"], action_space=d3rlpy.constants.ActionSpace.DISCRETE,
+        action_size=int(arrays["num_actions"]),
+    )
+
+
+def fit(model, dataset, steps: int) -> float:
+    import d3rlpy
+
+    start = time.perf_counter()
+    model.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, show_progress=False,
+              logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9)
+    return time.perf_counter() - start
+
+
+def train(args) -> dict:
+    dataset = mdp_dataset(args.data)
+    model = build(args.algo, args.batch, args.hidden, args.lr, dataset, args.threads)
+    fit(model, dataset, args.warmup)  # first steps allocate and warm the allocator
+    seconds = fit(model, dataset, args.updates)
+    return {"algo": args.algo, "updates_per_s": args.updates / seconds, "threads": args.threads}
+
+
+def balancing_weights(linears) -> None:
+    """Set a 3-layer ReLU MLP to Q(s, 0) = 0, Q(s, 1) = theta + theta_dot: a policy that
+    balances CartPole for about 480 steps, so episodes are as long as a trained agent's.
+    bench/eval.py gives offbench's network the same weights."""
+    import torch
+
+    first, middle, last = linears
+    with torch.no_grad():
+        for layer in linears:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        first.weight[0, 2:4] = 1.0
+        first.weight[1, 2:4] = -1.0
+        middle.weight[0, 0] = middle.weight[1, 1] = 1.0
+        last.weight[1, 0], last.weight[1, 1] = 1.0, -1.0
+
+
+def evaluate(args) -> dict:
+    import gymnasium as gym
+    from d3rlpy.metrics import evaluate_qlearning_with_environment
+
+    class Count(gym.Wrapper):
+        steps = 0
+
+        def step(self, action):
+            Count.steps += 1
+            return self.env.step(action)
+
+    import d3rlpy
+    import torch
+
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    n = 2000
+    dataset = d3rlpy.dataset.MDPDataset(
+        observations=rng.standard_normal((n, 4)).astype(np.float32),
+        actions=rng.integers(0, 2, n), rewards=np.ones(n, np.float32),
+        terminals=(np.arange(n) % 100 == 99).astype(np.float32),
+        action_space=d3rlpy.constants.ActionSpace.DISCRETE, action_size=2,
+    )
+    model = build("dqn", 256, args.hidden, 3e-4, dataset, args.threads)
+    balancing_weights([m for m in model.impl.modules.q_funcs[0].modules()
+                       if isinstance(m, torch.nn.Linear)])
+    env = Count(gym.make("CartPole-v1"))
+    env.reset(seed=0)
+    evaluate_qlearning_with_environment(model, env, n_trials=2)  # warm-up
+    Count.steps = 0
+    start = time.perf_counter()
+    evaluate_qlearning_with_environment(model, env, n_trials=args.episodes)
+    seconds = time.perf_counter() - start
+    return {"env_steps_per_s": Count.steps / seconds, "env_steps": Count.steps,
+            "episodes": args.episodes, "seconds": seconds}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("mode", choices=("train", "eval"))
+    p.add_argument("--data")
+    p.add_argument("--algo", choices=("dqn", "cql"), default="dqn")
+    p.add_argument("--updates", type=int, default=1000)
+    p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--hidden", type=lambda s: [int(x) for x in s.split(",")], default=[256, 256])
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--episodes", type=int, default=100)
+    args = p.parse_args()
+    print(json.dumps(train(args) if args.mode == "train" else evaluate(args)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
