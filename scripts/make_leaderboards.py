@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Regenerate every committed result: runs, the grid-world Q-error table, the leaderboards.
 
-    python scripts/make_leaderboards.py            # the committed protocol (long: hours)
+    python scripts/make_leaderboards.py            # the committed protocol (about 40 min on 2 cores)
     python scripts/make_leaderboards.py --smoke    # a tiny budget, to check the pipeline
 
 Run it from the repository root (the default paths are relative to it).
@@ -31,8 +31,8 @@ from offbench.report.qerror import NOT_Q_LEARNERS
 # ---- the protocol of the committed leaderboards ------------------------------------
 ALGOS = ["dql", "cql", "iql", "diql", "bc"]
 SEEDS = "0-4"
-NUM_UPDATES = 20_000
-EVAL_EVERY = 1_000
+NUM_UPDATES = 10_000
+EVAL_EVERY = 500
 EVAL_EPISODES = 10
 WINDOW = 5  # moving average over evaluations in the curves
 FALLBACK_DQLRND = ["offbench/cartpole/dqlrnd-v0", "offbench/mountaincar/dqlrnd-v0",

@@ -44,7 +44,15 @@ def collect_gridworld_uniform(
     states = grid.decision_states()
     pairs = np.array([(s, a) for s in states for a in range(grid.action_space.n)])
     keep = max(1, round(coverage * len(pairs)))
-    subset = pairs[np.sort(rng.permutation(len(pairs))[:keep])]
+    # The pairs that enter the goal always stay in: without one of them the data holds no
+    # termination, no Q-learner can tell the goal from a wall, and the benchmark degenerates.
+    enters_goal = terminal[next_state[pairs[:, 0], pairs[:, 1]]]
+    others = np.flatnonzero(~enters_goal)
+    chosen = np.concatenate(
+        [np.flatnonzero(enters_goal), rng.permutation(others)[: max(0, keep - enters_goal.sum())]]
+    )
+    subset = pairs[np.sort(chosen)]
+    keep = len(subset)
     # Every chosen pair appears at least once (a shuffled first pass), then uniform draws.
     first = rng.permutation(keep)[:steps]
     rest = rng.integers(0, keep, size=max(0, steps - keep))
