@@ -7,25 +7,10 @@ import subprocess
 import sys
 
 import pytest
-from typer.testing import CliRunner
 
-from offbench.cli import app
 from offbench.data import store
+from tests._cli import one_line_error, run
 from tests._data_fixtures import collect_random, write_hand_built
-
-runner = CliRunner()
-
-
-def run(*args):
-    return runner.invoke(app, list(args))
-
-
-def one_line_error(result, pattern):
-    assert result.exit_code == 2, result.output
-    text = result.output.strip()
-    assert "Traceback" not in text
-    assert len(text.splitlines()) <= 3, text  # rich may wrap one long line
-    assert pattern in " ".join(text.split()), text
 
 
 def test_collect_then_list_info_verify_delete():

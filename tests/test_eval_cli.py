@@ -11,27 +11,15 @@ import time
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
-from offbench.cli import app
 from offbench.train.runs import read_jsonl, run_path
 from tests._agent_fixtures import install_cartpole
+from tests._cli import one_line_error, run
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["--set", "hidden=32,32", "--set", "batch_size=64", "--quiet"]
 
 
-def run(*args):
-    return runner.invoke(app, list(args))
-
-
-def one_line_error(result, pattern):
-    assert result.exit_code == 2, result.output
-    text = result.output.strip()
-    assert "Traceback" not in text
-    assert len(text.splitlines()) <= 3, text  # rich may wrap one long line
-    assert pattern in " ".join(text.split()), text
 
 
 @pytest.fixture
