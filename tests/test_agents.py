@@ -184,3 +184,41 @@ def test_fused_adam_fast_path_is_torch_adam_bit_for_bit():
             opt.step()
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
     assert float(fast.state_dict()["state"][0]["step"]) == 30
+
+
+def test_fused_adam_runs_step_hooks():
+    """The direct-kernel path must not skip a hook a user registers on the optimizer."""
+    from offbench.agents.nets import FusedAdam, mlp
+
+    net = mlp(4, 2, (8,))
+    opt = FusedAdam(net.parameters(), lr=1e-2, fused=True)
+    calls = []
+    for i in range(3):
+        if i == 2:
+            opt.register_step_post_hook(lambda *a: calls.append(1))
+        opt.zero_grad()
+        net(torch.randn(5, 4)).sum().backward()
+        opt.step()
+    assert calls == [1]
+
+
+def test_mlp_forward_and_grads_match_sequential():
+    """MLP's direct-kernel, in-place-ReLU forward is nn.Sequential's, values and gradients."""
+    from torch import nn
+
+    from offbench.agents.nets import mlp
+
+    torch.manual_seed(0)
+    fast = mlp(4, 3, (16, 16))
+    plain = nn.Sequential(*[type(m)() if isinstance(m, nn.ReLU) else m for m in fast])
+    x = torch.randn(7, 4)
+    out_fast, out_plain = fast(x), nn.Sequential.forward(plain, x)
+    assert torch.equal(out_fast, out_plain)
+    grads = []
+    for out in (out_fast, out_plain):
+        fast.zero_grad()
+        out.pow(2).sum().backward()
+        grads.append([p.grad.clone() for p in fast.parameters()])
+    assert all(torch.equal(a, b) for a, b in zip(*grads, strict=True))
+    assert list(fast.state_dict()) == ["0.weight", "0.bias", "2.weight", "2.bias",
+                                       "4.weight", "4.bias"]

@@ -156,6 +156,9 @@ class QAgent:
         self.q_opt = adam(self.q.parameters(), config.lr)
         if self.uses_target:
             self.q_target = frozen_copy(self.q)
+            # Kept as lists: walking the modules every update is a measurable cost at 2x256.
+            self._target_params = list(self.q_target.parameters())
+            self._online_params = list(self.q.parameters())
         self.updates_done = 0
 
     def _mlp(self, out_dim: int, hidden, in_dim: int | None = None) -> nn.Module:
@@ -181,7 +184,8 @@ class QAgent:
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: Tensor) -> None:
         optimizer.zero_grad(set_to_none=True)
-        loss.sum().backward()  # a sum over seeds: seed i's gradient is its own loss's
+        # A sum over seeds when stacked: seed i's gradient is its own loss's.
+        (loss if loss.dim() == 0 else loss.sum()).backward()
         optimizer.step()
 
     def _after_update(self) -> None:
@@ -190,9 +194,9 @@ class QAgent:
         if not self.uses_target:
             return
         if self.config.target_update == "polyak":
-            polyak_update(self.q_target, self.q, self.config.tau_polyak)
+            polyak_update(self._target_params, self._online_params, self.config.tau_polyak)
         elif self.updates_done % self.config.target_every == 0:
-            hard_update(self.q_target, self.q)
+            hard_update(self._target_params, self._online_params)
 
     def _parts(self) -> dict[str, Any]:
         return {

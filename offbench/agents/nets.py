@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
+from torch.optim import optimizer as _torch_optimizer
 
 
 class StackedLinear(nn.Module):
@@ -33,8 +34,30 @@ class StackedLinear(nn.Module):
         return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
 
 
+class MLP(nn.Sequential):
+    """A ReLU MLP: the modules (and ``state_dict`` keys) of the equivalent ``nn.Sequential``.
+
+    ``forward`` calls each layer's kernel directly and applies ReLU in place, skipping
+    the per-module ``__call__`` machinery (module hooks are not run): at 2x256 on one
+    CPU thread that dispatch is a measurable part of an update. In-place is safe
+    because neither matmul's backward reads its own output.
+    """
+
+    def __init__(self, *layers: nn.Module) -> None:
+        super().__init__(*layers)
+        self._linears = [m for m in layers if not isinstance(m, nn.ReLU)]
+
+    def forward(self, x: Tensor) -> Tensor:
+        last = len(self._linears) - 1
+        for i, layer in enumerate(self._linears):
+            x = layer.forward(x)
+            if i < last:
+                x = x.relu_()
+        return x
+
+
 def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256),
-        seeds: int | None = None) -> nn.Sequential:
+        seeds: int | None = None) -> MLP:
     """A ReLU MLP; ``hidden=()`` gives a single linear layer (the hand-computed tests use it).
 
     With ``seeds=S`` it is S independent MLPs evaluated together on ``(S, B, in)``.
@@ -48,7 +71,7 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256),
         layers += [linear(last, int(width)), nn.ReLU()]
         last = int(width)
     layers.append(linear(last, out_dim))
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 def frozen_copy(net: nn.Module) -> nn.Module:
@@ -64,32 +87,71 @@ def frozen_copy(net: nn.Module) -> nn.Module:
 class FusedAdam(torch.optim.Adam):
     """torch's fused Adam, calling its kernel directly once every moment exists.
 
-    ``Adam.step``'s Python wrapper (hooks, grad-scaler, capturable and device checks)
-    costs ~130 us per call on CPU, more than the fused kernel itself at 2x256; this is
-    the same kernel on the same state tensors, so ``state_dict`` and results are Adam's.
-    Anything unusual (a closure, several groups, amsgrad, weight decay, a missing grad
-    or moment) goes through ``Adam.step`` unchanged.
+    ``Optimizer.step``'s wrapper (profiling record, hooks) and ``Adam.step``'s checks
+    (grad-scaler, capturable, devices, regrouping) cost more than the fused kernel itself
+    at 2x256 on CPU. This runs the same kernel on the same state tensors, so results and
+    ``state_dict`` are Adam's bit for bit. Anything unusual (a closure, several groups,
+    amsgrad, weight decay, a tensor lr, step hooks, a missing grad or moment) goes
+    through ``Adam.step`` unchanged.
     """
 
-    def step(self, closure=None):
+    def __init__(self, params, **kwargs) -> None:
+        super().__init__(params, **kwargs)
+        self._lists: tuple[list[Tensor], ...] | None = None  # params, moments, steps
+        # An instance attribute shadows the class's hooked ``step``: the fast path skips
+        # the wrapper, and falls back to it (``type(self).step``) whenever it is needed.
+        self.step = self._step
+
+    def _plain(self) -> bool:
         group = self.param_groups[0]
-        params = group["params"]
-        plain = (closure is None and len(self.param_groups) == 1 and group["fused"]
-                 and not group["amsgrad"] and not group["maximize"]
-                 and group["weight_decay"] == 0 and not torch.is_tensor(group["lr"]))
-        states = [self.state.get(p) for p in params] if plain else []
-        if not plain or not all(states) or any(p.grad is None for p in params):
-            return super().step(closure)
-        steps = [st["step"] for st in states]
-        torch._foreach_add_(steps, 1)
+        return (len(self.param_groups) == 1 and group["fused"] and not group["amsgrad"]
+                and not group["maximize"] and group["weight_decay"] == 0
+                and not torch.is_tensor(group["lr"]) and not self._optimizer_step_pre_hooks
+                and not self._optimizer_step_post_hooks and not _GLOBAL_HOOKS[0]
+                and not _GLOBAL_HOOKS[1])
+
+    def _state_lists(self) -> tuple[list[Tensor], ...] | None:
+        if self._lists is None:
+            params = self.param_groups[0]["params"]
+            states = [self.state.get(p) for p in params]
+            if not all(states):
+                return None  # before the first step: Adam.step creates the moments
+            self._lists = (list(params), [st["exp_avg"] for st in states],
+                           [st["exp_avg_sq"] for st in states], [st["step"] for st in states])
+        return self._lists
+
+    def _step(self, closure=None):
+        lists = self._state_lists() if closure is None and self._plain() else None
+        grads = [p.grad for p in lists[0]] if lists else []
+        if lists is None or any(g is None for g in grads):
+            return type(self).step(self, closure)
+        params, exp_avgs, exp_avg_sqs, steps = lists
+        group = self.param_groups[0]
         beta1, beta2 = group["betas"]
+        torch._foreach_add_(steps, 1)
         torch._fused_adam_(
-            params, [p.grad for p in params], [st["exp_avg"] for st in states],
-            [st["exp_avg_sq"] for st in states], [], steps, amsgrad=False, lr=group["lr"],
+            params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
             beta1=beta1, beta2=beta2, weight_decay=0.0, eps=group["eps"], maximize=False,
             grad_scale=None, found_inf=None,
         )
         return None
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """Drop every grad (what ``set_to_none=True`` does), without the profiling record."""
+        if not set_to_none or len(self.param_groups) != 1:
+            return super().zero_grad(set_to_none)
+        for p in self.param_groups[0]["params"]:
+            p.grad = None
+        return None
+
+    def load_state_dict(self, state_dict) -> None:
+        super().load_state_dict(state_dict)
+        self._lists = None  # loading replaces the moment tensors
+
+
+# torch keeps the global optimizer hooks in these module dicts; a fast step honours them.
+_GLOBAL_HOOKS = (getattr(_torch_optimizer, "_global_optimizer_pre_hooks", {}),
+                 getattr(_torch_optimizer, "_global_optimizer_post_hooks", {}))
 
 
 def adam(params, lr: float) -> torch.optim.Adam:
@@ -104,13 +166,22 @@ def adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
-@torch.no_grad()
-def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """target <- (1 - tau) target + tau source, in place (Lillicrap et al., 2016)."""
-    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+def _params(x: nn.Module | Sequence[Tensor]) -> list[Tensor]:
+    return list(x.parameters()) if isinstance(x, nn.Module) else list(x)
 
 
 @torch.no_grad()
-def hard_update(target: nn.Module, source: nn.Module) -> None:
+def polyak_update(target: nn.Module | Sequence[Tensor], source: nn.Module | Sequence[Tensor],
+                  tau: float) -> None:
+    """target <- (1 - tau) target + tau source, in place (Lillicrap et al., 2016).
+
+    Takes modules or their parameter lists (callers on the hot path keep the lists).
+    """
+    torch._foreach_lerp_(_params(target), _params(source), tau)
+
+
+@torch.no_grad()
+def hard_update(target: nn.Module | Sequence[Tensor], source: nn.Module | Sequence[Tensor]
+                ) -> None:
     """target <- source (Mnih et al., 2015)."""
-    torch._foreach_copy_(list(target.parameters()), list(source.parameters()))
+    torch._foreach_copy_(_params(target), _params(source))
