@@ -50,21 +50,32 @@ def mdp_dataset(path: str):
     )
 
 
-def fit(model, dataset, steps: int) -> float:
+def fit(model, dataset, steps: int) -> list[float]:
+    """Run ``fit`` for ``steps`` updates; the time before it and after each update."""
     import d3rlpy
 
-    start = time.perf_counter()
+    stamps = [time.perf_counter()]
     model.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, show_progress=False,
-              logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9)
-    return time.perf_counter() - start
+              logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9,
+              callback=lambda *_: stamps.append(time.perf_counter()))
+    stamps.append(time.perf_counter())  # fit's own epilogue counts against the last block
+    return stamps
 
 
 def train(args) -> dict:
     dataset = mdp_dataset(args.data)
     model = build(args.algo, args.batch, args.hidden, args.lr, dataset, args.threads)
     fit(model, dataset, args.warmup)  # first steps allocate and warm the allocator
-    seconds = fit(model, dataset, args.updates)
-    return {"algo": args.algo, "updates_per_s": args.updates / seconds, "threads": args.threads}
+    stamps = fit(model, dataset, args.updates)
+    # One stamp per update (the callback runs after each); the last update ends when fit
+    # returns. Blocks of equal update counts, as bench/train.py times offbench's loop.
+    n = args.updates
+    stamps = stamps[:n] + [stamps[-1]]
+    edges = [round(i * n / args.blocks) for i in range(args.blocks + 1)]
+    best = max((b - a) / (stamps[b] - stamps[a])
+               for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a)
+    return {"algo": args.algo, "updates_per_s": n / (stamps[-1] - stamps[0]),
+            "best_block_updates_per_s": best, "threads": args.threads}
 
 
 def balancing_weights(linears) -> None:
@@ -132,6 +143,7 @@ def main() -> None:
     p.add_argument("--hidden", type=lambda s: [int(x) for x in s.split(",")], default=[256, 256])
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--blocks", type=int, default=5, help="timed blocks for the best-block rate")
     p.add_argument("--episodes", type=int, default=100)
     args = p.parse_args()
     print(json.dumps(train(args) if args.mode == "train" else evaluate(args)), flush=True)

@@ -10,6 +10,12 @@ processes (3 + 2 stacked, one thread each), d3rlpy's ``DQN.fit`` / ``DiscreteCQL
 on the same arrays in their own venv, and the ceiling: the update's matrix products
 alone. Prints medians over rounds and each figure as a fraction of its ceiling.
 A figure, never a test.
+
+Every measurement is timed in ``--blocks`` equal blocks (d3rlpy's through its per-step
+callback), and reported twice: the whole round's rate, and its best block's. Other
+tenants of a shared machine steal time in bursts; the best block measures the code
+(what ``timeit`` recommends), the whole round what a user got that minute. Both sides
+get the same treatment, and ratios are printed for both.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +76,16 @@ def _config(algo: str, seed: int = 0):
     return cls, make_config(cls, {"batch_size": BATCH, "hidden": HIDDEN, "seed": seed, **extra})
 
 
-def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1) -> float:
+def rates(stamps: list[float], work_per_step: float, blocks: int) -> dict[str, float]:
+    """Whole-run and best-block rates from ``len(stamps) - 1`` timed steps."""
+    n = len(stamps) - 1
+    edges = [round(i * n / blocks) for i in range(blocks + 1)]
+    best = max((b - a) / (stamps[b] - stamps[a]) for a, b in pairwise(edges) if b > a)
+    return {"round": work_per_step * n / (stamps[-1] - stamps[0]), "best": work_per_step * best}
+
+
+def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1,
+         blocks: int = 5) -> dict[str, float]:
     """Seed-updates/s of the train loop's body: one seed, or ``seeds`` stacked."""
     torch.set_flush_denormal(True)  # as offbench.train does
     cls, cfg = _config(algo)
@@ -84,16 +100,20 @@ def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1
         agent.pretrain(data, gen)
     for _ in range(warmup):  # past the point where Adam's moments go denormal
         agent.update(data.sample(BATCH, gen))
-    start = time.perf_counter()
-    for _ in range(updates):
-        last = agent.update(data.sample(BATCH, gen))
-    float(last["loss"].sum())  # the one sync a log point does
-    return seeds * updates / (time.perf_counter() - start)
+    stamps = [time.perf_counter()]
+    per_block = max(updates // blocks, 1)
+    for _ in range(blocks):
+        for _ in range(per_block):
+            last = agent.update(data.sample(BATCH, gen))
+        float(last["loss"].sum())  # the one sync a log point does
+        stamps.append(time.perf_counter())
+    return rates(stamps, seeds * per_block, blocks)
 
 
 def _mm_time(dims: list[tuple[int, int]], rows: int, seeds: int | None, backward: bool,
-             reps: int) -> float:
-    """Seconds of one pass's GEMMs through Linear layers ``dims`` on ``rows`` inputs."""
+             reps: int, blocks: int = 5) -> tuple[float, float]:
+    """Seconds of one pass's GEMMs through Linear layers ``dims`` on ``rows`` inputs:
+    (mean over ``reps``, mean of the best of ``blocks`` blocks)."""
     def mat(*shape):
         return torch.randn(*((seeds,) if seeds else ()), *shape)
 
@@ -114,24 +134,28 @@ def _mm_time(dims: list[tuple[int, int]], rows: int, seeds: int | None, backward
                     ops.append(lambda g=g, w=w: g @ w)
     for op in ops:
         op()
-    start = time.perf_counter()
-    for _ in range(reps):
-        for op in ops:
-            op()
-    return (time.perf_counter() - start) / reps
+    per_block = max(reps // blocks, 1)
+    times = []
+    for _ in range(blocks):
+        start = time.perf_counter()
+        for _ in range(per_block):
+            for op in ops:
+                op()
+        times.append((time.perf_counter() - start) / per_block)
+    return sum(times) / len(times), min(times)
 
 
-def gemm_ceiling(algo: str, seeds: int | None = None, reps: int = 300) -> float:
+def gemm_ceiling(algo: str, seeds: int | None = None, reps: int = 300) -> dict[str, float]:
     """Updates/s if an update were nothing but its matrix products (forward + backward)."""
     q = [(OBS, 256), (256, 256), (256, ACTIONS)]
     v = [(OBS, 256), (256, 256), (256, 1)]
     rnd = [(OBS + ACTIONS, 128), (128, 128), (128, 32)]
 
     def f(dims, rows=BATCH):
-        return _mm_time(dims, rows, seeds, False, reps)
+        return np.array(_mm_time(dims, rows, seeds, False, reps))
 
     def fb(dims, rows=BATCH):
-        return _mm_time(dims, rows, seeds, True, reps)
+        return np.array(_mm_time(dims, rows, seeds, True, reps))
 
     passes = {
         "dql": lambda: f(q) + fb(q),  # Q_hat(s'), Q(s) with backward
@@ -140,30 +164,38 @@ def gemm_ceiling(algo: str, seeds: int | None = None, reps: int = 300) -> float:
         "iql": lambda: f(q) + fb(v) + f(v) + fb(q),  # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd
         "diql": lambda: f(q, 2 * BATCH) + fb(v) + f(v) + 2 * f(rnd) + fb(q),
     }
-    return (seeds or 1) / passes[algo]()
+    seconds = passes[algo]()
+    return {"round": (seeds or 1) / seconds[0], "best": (seeds or 1) / seconds[1]}
 
 
-def d3rlpy(python: str, npz: Path, algo: str, updates: int, threads: int) -> float | None:
+def d3rlpy(python: str, npz: Path, algo: str, updates: int, threads: int,
+           blocks: int = 5) -> dict[str, float] | None:
     cmd = [python, str(ROOT / "bench" / "d3rlpy_runner.py"), "train", "--data", str(npz),
-           "--algo", algo, "--updates", str(updates), "--threads", str(threads)]
+           "--algo", algo, "--updates", str(updates), "--threads", str(threads),
+           "--blocks", str(blocks)]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         print(f"d3rlpy {algo} failed: {res.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
         return None
-    return json.loads(res.stdout.strip().splitlines()[-1])["updates_per_s"]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return {"round": out["updates_per_s"], "best": out["best_block_updates_per_s"]}
 
 
-def workers(algo: str, npz: Path, updates: int, warmup: int) -> float:
-    """Five seeds over two single-thread processes (3 + 2 stacked), run at the same time."""
+def workers(algo: str, npz: Path, updates: int, warmup: int) -> dict[str, float]:
+    """Five seeds over two single-thread processes (3 + 2 stacked), run at the same time.
+
+    The best-block figure sums each process's best block, which need not coincide.
+    """
     procs = [subprocess.Popen([sys.executable, __file__, "--child", algo, str(npz), str(k),
                                str(updates), str(warmup)], stdout=subprocess.PIPE, text=True)
              for k in (3, 2)]
-    return sum(float(p.communicate()[0].strip().splitlines()[-1]) for p in procs)
+    outs = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    return {k: sum(o[k] for o in outs) for k in ("round", "best")}
 
 
 def child(algo: str, npz: str, seeds: int, updates: int, warmup: int) -> None:
     torch.set_num_threads(1)
-    print(ours(algo, transitions(np.load(npz)), updates, warmup, seeds), flush=True)
+    print(json.dumps(ours(algo, transitions(np.load(npz)), updates, warmup, seeds)), flush=True)
 
 
 def profile(algo: str, data: Transitions, updates: int = 200) -> None:
@@ -199,6 +231,7 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--updates", type=int, default=1000)
     p.add_argument("--warmup", type=int, default=300)
+    p.add_argument("--blocks", type=int, default=5, help="timed blocks per measurement")
     p.add_argument("--algos", default=",".join(ALGOS))
     p.add_argument("--d3rlpy", default=str(ROOT / "scratch" / "d3rlpy-venv" / "bin" / "python"),
                    help="python of d3rlpy's venv (see bench/README.md); 'none' to skip")
@@ -214,63 +247,75 @@ def main() -> None:
     npz = tmp / "cartpole.npz"
     np.savez(npz, **arrays, num_actions=ACTIONS)
 
-    fig: dict[str, list[float]] = {}
+    fig: dict[str, dict[str, list[float]]] = {"round": {}, "best": {}}
 
     def put(key, value):
         if value is not None:
-            fig.setdefault(key, []).append(value)
+            for kind in fig:
+                fig[kind].setdefault(key, []).append(value[kind])
 
+    theirs = {"dql": "dqn", "cql": "cql"}
     for r in range(args.rounds):
         print(f"round {r + 1}/{args.rounds}", file=sys.stderr, flush=True)
         for threads in (1, 2):
             torch.set_num_threads(threads)
             for algo in algos:
-                put(f"{algo} {threads}t", ours(algo, data, args.updates, args.warmup))
-            if have_d3:
-                for d3 in ("dqn", "cql"):
-                    put(f"d3rlpy {d3} {threads}t",
-                        d3rlpy(args.d3rlpy, npz, d3, args.updates // 2, threads))
+                put(f"{algo} {threads}t", ours(algo, data, args.updates, args.warmup,
+                                               blocks=args.blocks))
+                if have_d3 and algo in theirs:  # right after ours: the same minute's machine
+                    put(f"d3rlpy {theirs[algo]} {threads}t",
+                        d3rlpy(args.d3rlpy, npz, theirs[algo], args.updates // 2, threads,
+                               args.blocks))
         torch.set_num_threads(1)
         for algo in algos:
-            put(f"{algo} x5 stacked", ours(algo, data, args.updates // 2, args.warmup, seeds=5))
+            put(f"{algo} x5 stacked", ours(algo, data, args.updates // 2, args.warmup, seeds=5,
+                                           blocks=args.blocks))
             if not args.no_workers:
                 put(f"{algo} x5 2 workers", workers(algo, npz, args.updates // 2, args.warmup))
             put(f"{algo} ceiling", gemm_ceiling(algo))
             put(f"{algo} ceiling x5", gemm_ceiling(algo, seeds=5))
 
-    med = {k: statistics.median(v) for k, v in fig.items()}
-    spread = {k: (max(v) - min(v)) / statistics.median(v) for k, v in fig.items()}
+    med = {kind: {k: statistics.median(v) for k, v in f.items()} for kind, f in fig.items()}
+    spread = {k: (max(v) - min(v)) / statistics.median(v) for k, v in fig["round"].items()}
     print(f"torch {torch.__version__}; CartPole-v1 100k random transitions; batch {BATCH}, "
           f"2x256 MLP, Adam 3e-4; median of {args.rounds} interleaved rounds "
-          f"({args.updates} updates each, after {args.warmup} warm-up)")
-    print("(seed-updates/s for x5 rows; ceiling = GEMMs alone, 1 thread; 2t rows against "
-          "the 1-thread ceiling; 2-worker rows against twice it)")
-    print(f"\n{'figure':<24}{'updates/s':>11}{'spread':>8}{'of ceiling':>12}")
-    for key in sorted(med, key=lambda k: (k.split()[0] not in algos, k)):
+          f"({args.updates} updates each, after {args.warmup} warm-up, timed in "
+          f"{args.blocks} blocks)")
+    print("(seed-updates/s for x5 rows; round = the whole round's rate, best = its best "
+          "block's; ceiling = GEMMs alone, 1 thread; 2t rows against the 1-thread ceiling; "
+          "2-worker rows against twice it)")
+    print(f"\n{'figure':<22}{'round':>8}{'spread':>8}{'best':>8}{'of ceiling':>12}")
+    for key in sorted(med["round"], key=lambda k: (k.split()[0] not in algos, k)):
         algo = key.split()[0]
         ceil = None
         if algo in algos and "ceiling" not in key:
-            ceil = med.get(f"{algo} ceiling x5" if "x5" in key else f"{algo} ceiling")
+            ceil = med["best"].get(f"{algo} ceiling x5" if "x5" in key else f"{algo} ceiling")
             if ceil and "workers" in key:
                 ceil *= 2  # two processes, each with its own core's ceiling
-        frac = f"{med[key] / ceil:11.0%}" if ceil else ""
-        print(f"{key:<24}{med[key]:11.0f}{spread[key]:8.0%} {frac}")
-    print("\nratios (1 thread unless said):")
-    for ours_key, theirs in (("dql", "d3rlpy dqn"), ("cql", "d3rlpy cql")):
+        frac = f"{med['best'][key] / ceil:11.0%}" if ceil else ""
+        print(f"{key:<22}{med['round'][key]:8.0f}{spread[key]:8.0%}{med['best'][key]:8.0f} "
+              f"{frac}")
+    print("\nratios, round / best (1 thread unless said):")
+
+    def ratio(a: str, b: str) -> str | None:
+        if a not in med["round"] or b not in med["round"]:
+            return None
+        return " / ".join(f"{med[kind][a] / med[kind][b]:.2f}x" for kind in ("round", "best"))
+
+    lines = []
+    for algo, d3 in theirs.items():
         for t in ("1t", "2t"):
-            a, b = med.get(f"{ours_key} {t}"), med.get(f"{theirs} {t}")
-            if a and b:
-                print(f"  {ours_key} {t} / {theirs} {t}: {a / b:.2f}x")
+            lines.append((f"{algo} {t} / d3rlpy {d3} {t}", ratio(f"{algo} {t}", f"d3rlpy {d3} {t}")))
         for multi in ("x5 stacked", "x5 2 workers"):
-            a, b = med.get(f"{ours_key} {multi}"), med.get(f"{theirs} 1t")
-            if a and b:
-                print(f"  {ours_key} {multi} (seed-updates/s) / {theirs} 1t: {a / b:.2f}x")
+            lines.append((f"{algo} {multi} (seed-updates/s) / d3rlpy {d3} 1t",
+                          ratio(f"{algo} {multi}", f"d3rlpy {d3} 1t")))
     for algo in algos:
-        one = med.get(f"{algo} 1t")
         for multi in ("x5 stacked", "x5 2 workers"):
-            if one and med.get(f"{algo} {multi}"):
-                print(f"  {algo} {multi} / {algo} 1 seed: {med[f'{algo} {multi}'] / one:.2f}x")
-    print(json.dumps({"medians": med}), file=sys.stderr)
+            lines.append((f"{algo} {multi} / {algo} 1 seed", ratio(f"{algo} {multi}", f"{algo} 1t")))
+    for label, value in lines:
+        if value:
+            print(f"  {label}: {value}")
+    print(json.dumps({"medians": med, "rounds": fig}), file=sys.stderr)
     if not args.no_profile:
         torch.set_num_threads(1)
         for algo in ("dql", "iql"):

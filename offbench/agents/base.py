@@ -62,7 +62,7 @@ class Transitions:
         return int(self.actions.shape[0])
 
     def sample(self, batch_size: int, generator: torch.Generator | list[torch.Generator]) -> Batch:
-        """Uniform minibatch: one ``randint`` and one gather per field.
+        """Uniform minibatch: one ``randint`` and one ``index_select`` per field.
 
         With a list of S generators (one per seed of a batched agent) the fields get a
         leading seed dim, ``(S, B, ...)``, and row i is exactly what generator i alone draws.
@@ -73,10 +73,13 @@ class Transitions:
                                              device=device) for g in generator])
         else:
             idx = torch.randint(len(self), (batch_size,), generator=generator, device=device)
-        return Batch(
-            self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx],
-            self.terminated[idx],
-        )
+        # index_select, not x[idx]: the same rows, but advanced indexing's setup costs
+        # ~2x the gather itself at this size (sampling was 5% of a 2x256 DQN update).
+        fields = (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)
+        if idx.dim() == 1:
+            return Batch(*[x.index_select(0, idx) for x in fields])
+        flat = idx.reshape(-1)
+        return Batch(*[x.index_select(0, flat).reshape(*idx.shape, *x.shape[1:]) for x in fields])
 
 
 @runtime_checkable
