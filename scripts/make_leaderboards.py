@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Regenerate every committed result: runs, the grid-world Q-error table, the leaderboards.
 
-    python scripts/make_leaderboards.py            # the committed protocol (about 40 min on 2 cores)
+    python scripts/make_leaderboards.py            # the committed protocol (about 32 min on 2 cores)
     python scripts/make_leaderboards.py --smoke    # a tiny budget, to check the pipeline
 
 Run it from the repository root (the default paths are relative to it).
