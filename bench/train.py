@@ -84,9 +84,9 @@ def rates(stamps: list[float], work_per_step: float, blocks: int) -> dict[str, f
     return {"round": work_per_step * n / (stamps[-1] - stamps[0]), "best": work_per_step * best}
 
 
-def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1,
-         blocks: int = 5) -> dict[str, float]:
-    """Seed-updates/s of the train loop's body: one seed, or ``seeds`` stacked."""
+def warm_agent(algo: str, data: Transitions, warmup: int, seeds: int = 1):
+    """(agent, generator(s)) for one seed or ``seeds`` stacked, pre-trained and warmed up
+    past the point where Adam's moments go denormal."""
     torch.set_flush_denormal(True)  # as offbench.train does
     cls, cfg = _config(algo)
     if seeds == 1:
@@ -98,8 +98,15 @@ def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1
         gen = [torch.Generator().manual_seed(s) for s in range(seeds)]
     if callable(getattr(agent, "pretrain", None)):
         agent.pretrain(data, gen)
-    for _ in range(warmup):  # past the point where Adam's moments go denormal
+    for _ in range(warmup):
         agent.update(data.sample(BATCH, gen))
+    return agent, gen
+
+
+def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1,
+         blocks: int = 5) -> dict[str, float]:
+    """Seed-updates/s of the train loop's body: one seed, or ``seeds`` stacked."""
+    agent, gen = warm_agent(algo, data, warmup, seeds)
     stamps = [time.perf_counter()]
     per_block = max(updates // blocks, 1)
     for _ in range(blocks):
@@ -113,7 +120,7 @@ def ours(algo: str, data: Transitions, updates: int, warmup: int, seeds: int = 1
 def _mm_time(dims: list[tuple[int, int]], rows: int, seeds: int | None, backward: bool,
              reps: int, blocks: int = 5) -> tuple[float, float]:
     """Seconds of one pass's GEMMs through Linear layers ``dims`` on ``rows`` inputs:
-    (mean over ``reps``, mean of the best of ``blocks`` blocks)."""
+    (the mean over all ``reps``, the mean within the fastest of ``blocks`` blocks)."""
     def mat(*shape):
         return torch.randn(*((seeds,) if seeds else ()), *shape)
 
@@ -181,21 +188,23 @@ def d3rlpy(python: str, npz: Path, algo: str, updates: int, threads: int,
     return {"round": out["updates_per_s"], "best": out["best_block_updates_per_s"]}
 
 
-def workers(algo: str, npz: Path, updates: int, warmup: int) -> dict[str, float]:
+def workers(algo: str, npz: Path, updates: int, warmup: int, blocks: int) -> dict[str, float]:
     """Five seeds over two single-thread processes (3 + 2 stacked), run at the same time.
 
     The best-block figure sums each process's best block, which need not coincide.
     """
     procs = [subprocess.Popen([sys.executable, __file__, "--child", algo, str(npz), str(k),
-                               str(updates), str(warmup)], stdout=subprocess.PIPE, text=True)
+                               str(updates), str(warmup), str(blocks)],
+                              stdout=subprocess.PIPE, text=True)
              for k in (3, 2)]
     outs = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
     return {k: sum(o[k] for o in outs) for k in ("round", "best")}
 
 
-def child(algo: str, npz: str, seeds: int, updates: int, warmup: int) -> None:
+def child(algo: str, npz: str, seeds: int, updates: int, warmup: int, blocks: int) -> None:
     torch.set_num_threads(1)
-    print(json.dumps(ours(algo, transitions(np.load(npz)), updates, warmup, seeds)), flush=True)
+    print(json.dumps(ours(algo, transitions(np.load(npz)), updates, warmup, seeds, blocks)),
+          flush=True)
 
 
 def profile(algo: str, data: Transitions, updates: int = 200) -> None:
@@ -203,13 +212,7 @@ def profile(algo: str, data: Transitions, updates: int = 200) -> None:
     from torch.profiler import ProfilerActivity
     from torch.profiler import profile as prof
 
-    cls, cfg = _config(algo)
-    torch.manual_seed(0)
-    agent, gen = cls(cfg, OBS, ACTIONS), torch.Generator().manual_seed(0)
-    if callable(getattr(agent, "pretrain", None)):
-        agent.pretrain(data, gen)
-    for _ in range(300):
-        agent.update(data.sample(BATCH, gen))
+    agent, gen = warm_agent(algo, data, warmup=300)
     with prof(activities=[ProfilerActivity.CPU]) as p:
         for _ in range(updates):
             agent.update(data.sample(BATCH, gen))
@@ -225,7 +228,7 @@ def profile(algo: str, data: Transitions, updates: int = 200) -> None:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        child(sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]))
+        child(sys.argv[2], sys.argv[3], *map(int, sys.argv[4:8]))
         return
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=3)
@@ -271,7 +274,8 @@ def main() -> None:
             put(f"{algo} x5 stacked", ours(algo, data, args.updates // 2, args.warmup, seeds=5,
                                            blocks=args.blocks))
             if not args.no_workers:
-                put(f"{algo} x5 2 workers", workers(algo, npz, args.updates // 2, args.warmup))
+                put(f"{algo} x5 2 workers", workers(algo, npz, args.updates // 2, args.warmup,
+                                                              args.blocks))
             put(f"{algo} ceiling", gemm_ceiling(algo))
             put(f"{algo} ceiling x5", gemm_ceiling(algo, seeds=5))
 
