@@ -25,7 +25,7 @@ import torch
 
 from offbench.agents import get_algo, make_config
 from offbench.agents.batched import stacked_agent
-from offbench.train.evaluate import evaluate, evaluate_stacked, make_eval_env
+from offbench.envs.evaluate import evaluate, evaluate_stacked, make_eval_env
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))

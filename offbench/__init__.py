@@ -9,12 +9,7 @@ try:
 except PackageNotFoundError:  # running from a source tree without install
     __version__ = "0.0.0+src"
 
-try:  # registers offbench/GridWorld-4x8-v0 with Gymnasium
-    import offbench.envs  # noqa: F401
-except ModuleNotFoundError as exc:  # pragma: no cover - only while the env layer is missing
-    if exc.name != "offbench.envs":
-        raise
-
+import offbench.envs  # noqa: F401,E402  (registers offbench/GridWorld-4x8-v0 with Gymnasium)
 from offbench.data import Dataset, load_dataset  # noqa: E402
 
 __all__ = ["Dataset", "load_dataset", "__version__"]

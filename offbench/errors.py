@@ -1,7 +1,8 @@
-"""The one exception type for mistakes a user can make (bad ids, bad files, bad flags).
+"""The exceptions for problems a user can fix (bad ids, damaged files, bad options).
 
-The CLI turns an ``OffbenchError`` into one red line and a non-zero exit; anything
-else is a bug and keeps its traceback.
+The CLI turns an ``OffbenchError`` into one red line and exit code 2; anything else is
+a bug and keeps its traceback. Subclasses let library callers tell the cases apart;
+every message still names the problem and the fix.
 """
 
 from __future__ import annotations
@@ -14,7 +15,31 @@ class OffbenchError(Exception):
     """A problem the user can fix; the message names the problem and the fix."""
 
 
+class UnknownIdError(OffbenchError, LookupError):
+    """A dataset, algorithm or environment id that is not registered or installed."""
+
+
+class InvalidInputError(OffbenchError, ValueError):
+    """A malformed id, option value, path or size (refused before any work starts)."""
+
+
+class DamagedDataError(OffbenchError):
+    """A dataset, manifest, mirror index, checkpoint or run file that is damaged or hostile."""
+
+
+class DivergedError(OffbenchError):
+    """Training produced a non-finite loss or metric."""
+
+
+class BadProtocolError(OffbenchError):
+    """A run protocol that cannot be honoured (options differ from a run being resumed, ...)."""
+
+
+class BusyError(OffbenchError):
+    """A folder is in use by another live offbench process."""
+
+
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """Return ' Did you mean X?' for the closest choice, or '' if none is close."""
-    close = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.5)
+    close = difflib.get_close_matches(name, [c for c in choices if c != name], n=1, cutoff=0.5)
     return f" Did you mean '{close[0]}'?" if close else ""

@@ -96,8 +96,8 @@ def main() -> None:
     torch.set_num_threads(1)
     import offbench
     from offbench.collect import POLICIES, collect
+    from offbench.collect.refscores import normalized, reference_scores
     from offbench.data import mirror, store
-    from offbench.data.refscores import normalized, reference_scores
 
     for name, entry in EXTRA_POLICIES.items():
         POLICIES.setdefault(name, entry)

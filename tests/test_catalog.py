@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 import offbench
 import offbench.cli.mirror  # noqa: F401  (registers download/publish until cli/__init__ does)
 from offbench.cli import app
+from offbench.collect.refscores import reference_scores
 from offbench.data import catalog, mirror, store
 from offbench.data.integrity import check_dataset
-from offbench.data.refscores import reference_scores
 from offbench.errors import OffbenchError
 
 ROOT = mirror.bundled_mirror()

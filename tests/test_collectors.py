@@ -12,9 +12,9 @@ import offbench
 from offbench.collect import POLICIES, collect
 from offbench.collect.online_dqn import RND, DQNConfig, OnlineDQN, RunningMeanStd, make_config
 from offbench.collect.recorder import EpisodeRecorder
+from offbench.collect.refscores import expert_reference, normalized, reference_scores
 from offbench.data import store
 from offbench.data.integrity import check_dataset
-from offbench.data.refscores import expert_reference, normalized, reference_scores
 from offbench.envs import GRIDWORLD_ID
 from offbench.errors import OffbenchError
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from offbench.agents import get_algo, make_config
+from offbench.envs.evaluate import eval_seed
 from offbench.errors import OffbenchError
 from offbench.train import parse_seeds, run_path, train
-from offbench.train.evaluate import eval_seed
 from offbench.train.runs import read_jsonl
 from tests._agent_fixtures import cartpole_dataset, heuristic_action
 
@@ -59,7 +59,7 @@ def test_run_directory_holds_every_record(cartpole, tmp_path):
 
 def test_evaluation_returns_match_a_hand_rolled_episode(cartpole, tmp_path):
     """The vectorized evaluation scores sub-env i exactly as a plain seeded episode."""
-    from offbench.train.evaluate import evaluate, make_eval_env
+    from offbench.envs.evaluate import evaluate, make_eval_env
 
     class Heuristic:
         def act(self, obs):

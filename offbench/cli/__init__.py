@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import errno
 import importlib
-import importlib.util
 
 import typer
 from typer.core import TyperGroup
@@ -22,6 +22,24 @@ class _Group(TyperGroup):
             fail(str(exc))
         except KeyboardInterrupt:
             fail("interrupted; nothing half-written was left behind", code=130)
+        except OSError as exc:
+            if exc.errno not in _USER_ERRNOS:
+                raise
+            fail(_os_message(exc))
+
+
+# Failures of the machine the user can fix (space, permissions, read-only mounts) get
+# one line; any other OSError is a bug and keeps its traceback.
+_USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS,
+                errno.ENOTDIR, errno.EISDIR, errno.EMFILE, errno.ENAMETOOLONG}
+
+
+def _os_message(exc: OSError) -> str:
+    where = f" at {exc.filename}" if exc.filename else ""
+    fix = {errno.ENOSPC: "free some disk space", errno.EDQUOT: "free some disk quota",
+           errno.EROFS: "point OFFBENCH_HOME or --out at a writable disk"}.get(
+        exc.errno, "check the path and its permissions")
+    return f"{exc.strerror or exc}{where}; {fix} and run again (nothing half-written was kept)"
 
 
 app = typer.Typer(
@@ -37,11 +55,9 @@ datasets_app = typer.Typer(
 )
 app.add_typer(datasets_app, name="datasets")
 
-# Each module adds its commands to `app` / `datasets_app` on import; commands of
-# later layers register themselves when their module is present.
+# Each module adds its commands to `app` / `datasets_app` on import.
 for _name in ("collect", "datasets", "mirror", "eval", "report"):
-    if importlib.util.find_spec(f"offbench.cli.{_name}") is not None:
-        importlib.import_module(f"offbench.cli.{_name}")
+    importlib.import_module(f"offbench.cli.{_name}")
 
 
 def main() -> None:

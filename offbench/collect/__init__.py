@@ -7,9 +7,8 @@ import inspect
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
-
 from offbench.collect.recorder import EpisodeRecorder
+from offbench.envs import make_env
 from offbench.errors import OffbenchError, did_you_mean
 
 # name -> "module:function" (Gymnasium-style entry points, imported lazily).
@@ -30,24 +29,6 @@ def get_policy(name: str) -> Callable:
         )
     module, attr = POLICIES[name].split(":")
     return getattr(importlib.import_module(module), attr)
-
-
-def make_env(env_id: str) -> gym.Env:
-    """Make a Gymnasium env with a discrete action space, or fail with one line."""
-    import offbench.envs  # noqa: F401  (registers the grid world)
-
-    try:
-        env = gym.make(env_id)
-    except gym.error.Error as exc:
-        hint = did_you_mean(env_id, gym.registry.keys())
-        raise OffbenchError(f"unknown environment '{env_id}' ({exc}).{hint}") from None
-    if not isinstance(env.action_space, gym.spaces.Discrete):
-        env.close()
-        raise OffbenchError(
-            f"{env_id} has action space {env.action_space}, not Discrete; offbench "
-            "collects discrete-action datasets only"
-        )
-    return env
 
 
 def coerce_options(fn: Callable, options: dict[str, str]) -> dict[str, Any]:
@@ -82,7 +63,7 @@ def coerce_options(fn: Callable, options: dict[str, str]) -> dict[str, Any]:
 def _reference_scores(env_id: str) -> dict[str, Any]:
     """Reference scores for envs offbench documents; none (raw returns) for others,
     since a made-up expert score would make normalized scores meaningless."""
-    from offbench.data.refscores import reference_scores
+    from offbench.collect.refscores import reference_scores
 
     try:
         return reference_scores(env_id)

@@ -86,7 +86,7 @@ def train_checkpoints(
 
     Cached by recipe under the store's home, so ``expert`` and ``medium`` share one run.
     """
-    from offbench.data.refscores import normalized, reference_scores
+    from offbench.collect.refscores import normalized, reference_scores
 
     env_id = env.spec.id
     cfg = make_config(env_id, overrides)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium
 
 from offbench.envs.gridworld import DEFAULT_LAYOUT, GridWorldEnv
+from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 
 GRIDWORLD_ID = "offbench/GridWorld-4x8-v0"
 
@@ -16,4 +17,43 @@ if GRIDWORLD_ID not in gymnasium.registry:
         max_episode_steps=100,
     )
 
-__all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GridWorldEnv"]
+__all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GridWorldEnv", "check_env_id", "make_env"]
+
+
+def check_env_id(env_id: str, allow_import: bool = False) -> str:
+    """``env_id`` if Gymnasium's registry knows it, else a one-line error.
+
+    Gymnasium would import the module named before a ``:`` in ``module:Env-v0``; an id
+    read from a downloaded dataset must never run code, so that needs ``allow_import``
+    (``--allow-import`` on the CLI) and the user's say-so.
+    """
+    if not isinstance(env_id, str) or not env_id:
+        raise InvalidInputError(f"environment id {env_id!r} is not a non-empty string")
+    if ":" in env_id and not allow_import:
+        raise InvalidInputError(
+            f"environment id '{env_id}' would import the module "
+            f"'{env_id.split(':', 1)[0]}'; pass --allow-import (allow_import=True) if you "
+            "trust it"
+        )
+    if ":" not in env_id and env_id not in gymnasium.registry:
+        raise UnknownIdError(
+            f"unknown environment '{env_id}'.{did_you_mean(env_id, gymnasium.registry.keys())}"
+            " Install the package that registers it"
+        )
+    return env_id
+
+
+def make_env(env_id: str, allow_import: bool = False, **kwargs) -> gymnasium.Env:
+    """A Gymnasium env with a Discrete action space, or one line saying why not."""
+    check_env_id(env_id, allow_import)
+    try:
+        env = gymnasium.make(env_id, **kwargs)
+    except gymnasium.error.Error as exc:
+        raise UnknownIdError(f"cannot make environment '{env_id}' ({exc})") from None
+    if not isinstance(env.action_space, gymnasium.spaces.Discrete):
+        env.close()
+        raise InvalidInputError(
+            f"{env_id} has action space {env.action_space}, not Discrete; offbench is for "
+            "discrete-action tasks only"
+        )
+    return env

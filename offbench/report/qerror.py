@@ -68,8 +68,8 @@ def grid_env(dataset, gamma: float):
     """The grid world the dataset was collected on, with ground truth at ``gamma``."""
     import gymnasium as gym
 
+    from offbench.envs.evaluate import env_id_of
     from offbench.envs.gridworld import GridWorldEnv
-    from offbench.train.evaluate import env_id_of
 
     env_id = env_id_of(dataset)
     kwargs: dict[str, Any] = {}

@@ -29,9 +29,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from offbench.agents import get_algo
 from offbench.agents.base import Transitions
 from offbench.agents.batched import is_batchable, split_state, stack_states, stacked_agent
-from offbench.errors import OffbenchError
-from offbench.train import runs
-from offbench.train.evaluate import (
+from offbench.envs.evaluate import (
     env_id_of,
     env_kwargs_of,
     eval_seed,
@@ -39,6 +37,8 @@ from offbench.train.evaluate import (
     evaluate_stacked,
     make_eval_env,
 )
+from offbench.errors import OffbenchError
+from offbench.train import runs
 
 # Below this many seed-updates a worker's start-up (importing torch, ~2-3 s) costs more
 # than a second core saves, so small runs stay in one process.

@@ -37,7 +37,7 @@ def random_return(env_id: str, episodes: int = RANDOM_EPISODES) -> float:
 
 @functools.cache
 def _random_return(env_id: str, episodes: int) -> float:
-    from offbench.collect import make_env
+    from offbench.envs import make_env
 
     env = make_env(env_id)
     rng = np.random.default_rng(0)
@@ -58,7 +58,7 @@ def expert_reference(env_id: str) -> tuple[float, str]:
     """The documented expert return of ``env_id`` and its source."""
     if env_id in EXPERT_REFERENCES:
         return EXPERT_REFERENCES[env_id]
-    from offbench.collect import make_env
+    from offbench.envs import make_env
 
     env = make_env(env_id)
     inner = env.unwrapped
