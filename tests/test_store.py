@@ -158,7 +158,7 @@ def test_exception_mid_write_leaves_nothing_visible(monkeypatch):
         write_hand_built("t/boom-v0")
     assert not store.is_installed("t/boom-v0")
     assert not store.dataset_dir("t/boom-v0").exists()
-    assert [p.name for p in store.datasets_root().iterdir() if p.name.startswith(".tmp")] == []
+    assert [p.name for p in store.datasets_root().iterdir() if p.name != ".lock"] == []
     assert hdf5.write_h5 is not boom
 
 
@@ -192,13 +192,20 @@ def test_kill_9_during_collect_leaves_no_dataset(tmp_path):
         offbench.load_dataset("t/killed-v0")
 
 
-def test_folder_without_manifest_counts_as_absent():
+def test_folder_without_manifest_is_damaged_and_never_replaced():
     d = store.dataset_dir("t/half-v0")
     d.mkdir(parents=True)
     (d / "data.h5").write_bytes(b"junk")
     assert not store.is_installed("t/half-v0")
     assert "t/half-v0" not in store.installed_ids()
-    write_hand_built("t/half-v0")  # a leftover does not block a real install
+    assert [(e.id, e.manifest) for e in store.scan()] == [("t/half-v0", None)]
+    with pytest.raises(OffbenchError, match="holds no valid dataset.*delete --force"):
+        write_hand_built("t/half-v0")
+    assert (d / "data.h5").read_bytes() == b"junk"
+    with pytest.raises(OffbenchError, match="--force"):
+        store.delete("t/half-v0")
+    store.delete("t/half-v0", force=True)
+    write_hand_built("t/half-v0")
     assert store.verify("t/half-v0") == []
 
 

@@ -33,13 +33,14 @@ def list_cmd(
         table.add_column(col, justify="right" if col in ("steps", "episodes", "size") else "left")
     for r in rows:
         size = f"{r['size'] / 1e6:.2f} MB" if r.get("size") else ""
+        status = r["status"] + (f": {'; '.join(r['problems'])}" if r.get("problems") else "")
         table.add_row(
             r["id"],
-            r.get("env_id") or "",
+            str(r.get("env_id") or ""),
             str(r.get("total_steps") or ""),
             str(r.get("total_episodes") or ""),
             size,
-            r["status"],
+            status,
         )
     console.print(table)
     if not rows:
@@ -52,38 +53,46 @@ def info_cmd(
 ) -> None:
     """Metadata of a dataset: env, size, episodes, sha256, reference scores, provenance."""
     did = str(parse_id(dataset_id))
-    manifest = store.read_manifest(store.dataset_dir(did)) if store.is_installed(did) else None
-    if manifest is None:
-        entry = catalog_entries().get(did)
-        if entry is None:
-            ds = load_dataset(did)  # a local Minari dataset, or a did-you-mean error
-            info = {
-                "id": did,
-                "installed": False,
-                "source": "minari",
-                "metadata": ds.metadata,
-                "total_steps": len(ds),
-                "total_episodes": ds.num_episodes,
-            }
-        else:
-            info = {"id": did, "installed": False, **entry}
+    info = _info(did)
+    if json_out:
+        print_json(info)
     else:
+        console.print(_info_table(did, info))
+
+
+def _info(did: str) -> dict:
+    if store.exists(did):  # installed, or a damaged folder (load_installed says why)
         ds = store.load_installed(did, check=False)
+        manifest = store.load_manifest(store.dataset_dir(did), did)
         rets = ds.episode_returns
-        info = {
+        return {
             "id": did,
             "installed": True,
             "path": str(store.dataset_dir(did)),
             "files": manifest["files"],
-            "metadata": manifest["metadata"],
+            "metadata": manifest.get("metadata", {}),
             "mean_return": float(rets.mean()),
             "min_return": float(rets.min()),
             "max_return": float(rets.max()),
         }
-    if json_out:
-        print_json(info)
-        return
-    meta = info.get("metadata", {})
+    entry = catalog_entries().get(did)
+    if entry is not None:
+        return {"id": did, "installed": False, **entry}
+    ds = load_dataset(did)  # a local Minari dataset, or a did-you-mean error
+    return {
+        "id": did,
+        "installed": False,
+        "source": "minari",
+        "metadata": ds.metadata,
+        "total_steps": len(ds),
+        "total_episodes": ds.num_episodes,
+    }
+
+
+def _info_table(did: str, info: dict) -> Table:
+    """The info as a two-column table; metadata is the dataset's own, so every value is
+    shown as text rather than trusted to have a type."""
+    meta = info.get("metadata") if isinstance(info.get("metadata"), dict) else {}
     table = Table(title=did, show_header=False)
     table.add_column("field", style="bold")
     table.add_column("value")
@@ -101,20 +110,18 @@ def info_cmd(
         add(f"{name} size", f"{f['size']:,} bytes")
         add(f"{name} sha256", f["sha256"])
     if info.get("mean_return") is not None:
-        spread = (
-            f" (min {info['min_return']:.1f}, max {info['max_return']:.1f})"
-            if "min_return" in info
-            else ""
-        )
-        add("episode return", f"mean {info['mean_return']:.2f}{spread}")
+        add("episode return", f"mean {info['mean_return']:.2f} "
+            f"(min {info['min_return']:.1f}, max {info['max_return']:.1f})")
     add("ref_min_score", _ref(meta, "min"))
     add("ref_max_score", _ref(meta, "max"))
     add("algorithm_name", meta.get("algorithm_name"))
     recipe = meta.get("recipe") or {}
     add("recipe", recipe.get("command") if isinstance(recipe, dict) else recipe)
     add("seed", meta.get("seed"))
-    add("versions", ", ".join(f"{k} {v}" for k, v in (meta.get("versions") or {}).items()))
-    console.print(table)
+    versions = meta.get("versions")
+    if isinstance(versions, dict):
+        add("versions", ", ".join(f"{k} {v}" for k, v in versions.items()))
+    return table
 
 
 def _ref(meta: dict, which: str) -> str | None:
@@ -122,7 +129,8 @@ def _ref(meta: dict, which: str) -> str | None:
     if v is None:
         return None
     src = meta.get(f"ref_{which}_source")
-    return f"{v:g}" + (f" ({src})" if src else "")
+    text = f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+    return text + (f" ({src})" if src else "")
 
 
 @datasets_app.command("verify")
@@ -132,39 +140,47 @@ def verify_cmd(
     ] = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Re-hash installed files; exits 1 if any dataset is damaged."""
+    """Re-hash installed files and re-check their content; exits 1 if any is damaged."""
     if dataset_id is not None:
         did = str(parse_id(dataset_id))
-        if not store.is_installed(did):
+        if not store.exists(did):
             fail(
                 f"{did} is not installed.{did_you_mean(did, known_ids())} "
                 "`offbench datasets list` shows what is"
             )
-        ids = [did]
+        results = {did: store.verify(did, content=True)}
     else:
-        ids = store.installed_ids()
-    results = {i: store.verify(i) for i in ids}
+        results = {
+            e.id: [e.problem] if e.manifest is None else store.verify(e.id, content=True)
+            for e in store.scan()
+        }
     if json_out:
         print_json({i: {"ok": not p, "problems": p} for i, p in results.items()})
     else:
         for i, problems in results.items():
             if problems:
-                console.print(f"[red]DAMAGED[/] {i}: {'; '.join(problems)}")
+                console.print(f"[red]DAMAGED[/] {i}: {'; '.join(problems)}", soft_wrap=True)
             else:
                 console.print(f"[green]ok[/] {i}")
-        if not ids:
+        if not results:
             console.print("no datasets installed")
     if any(results.values()):
         raise typer.Exit(1)
 
 
 @datasets_app.command("delete")
-def delete_cmd(dataset_id: Annotated[str, typer.Argument(help="Dataset id.")]) -> None:
+def delete_cmd(
+    dataset_id: Annotated[str, typer.Argument(help="Dataset id.")],
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Also remove a damaged dataset folder (no valid manifest)."),
+    ] = False,
+) -> None:
     """Remove an installed dataset from the local store."""
     did = str(parse_id(dataset_id))
-    if not store.is_installed(did) and not store.dataset_dir(did).exists():
+    if not store.exists(did):
         fail(f"{did} is not installed.{did_you_mean(did, store.installed_ids())}")
-    store.delete(did)
+    store.delete(did, force=force)
     console.print(f"deleted {did}")
 
 

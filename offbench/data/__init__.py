@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 from offbench.data.dataset import Dataset
-from offbench.errors import OffbenchError, did_you_mean
+from offbench.errors import UnknownIdError, did_you_mean
 
 
 def known_ids() -> list[str]:
     """Every id offbench can resolve here: installed, standard catalog, local Minari."""
     from offbench.data import store
+    from offbench.data.catalog import standard_ids
     from offbench.data.minari_io import local_minari_ids
 
-    ids = set(store.installed_ids()) | set(local_minari_ids())
-    try:
-        from offbench.data.catalog import standard_ids
-
-        ids |= set(standard_ids())
-    except ModuleNotFoundError:
-        pass
-    return sorted(ids)
+    return sorted(set(store.installed_ids()) | set(local_minari_ids()) | set(standard_ids()))
 
 
 def load_dataset(dataset_id: str, download: bool = False) -> Dataset:
@@ -32,7 +26,7 @@ def load_dataset(dataset_id: str, download: bool = False) -> Dataset:
     from offbench.data.minari_io import load_minari, local_minari_ids
 
     did = str(parse_id(dataset_id))
-    if store.is_installed(did):
+    if store.exists(did):  # installed, or damaged: either way the store's answer
         return store.load_installed(did)
     if did in local_minari_ids():
         return load_minari(did)
@@ -42,7 +36,7 @@ def load_dataset(dataset_id: str, download: bool = False) -> Dataset:
         fetch(did)
         return store.load_installed(did)
     hint = did_you_mean(did, known_ids())
-    raise OffbenchError(
+    raise UnknownIdError(
         f"unknown dataset '{did}'.{hint} `offbench datasets list` shows what is available"
         + ("" if hint else "; `offbench download ID` fetches a standard one")
     )
@@ -50,10 +44,8 @@ def load_dataset(dataset_id: str, download: bool = False) -> Dataset:
 
 def catalog_entries() -> dict[str, dict]:
     """The standard catalog (id -> entry), empty while no catalog is bundled."""
-    try:
-        from offbench.data.catalog import load_catalog
-    except ModuleNotFoundError:
-        return {}
+    from offbench.data.catalog import load_catalog
+
     return load_catalog()
 
 
@@ -70,35 +62,58 @@ def dataset_rows(remote: str | None = None) -> list[dict]:
         offered = catalog_entries()
     rows: dict[str, dict] = {}
     for did, entry in offered.items():
-        meta = entry.get("metadata", entry)
-        files = entry.get("files", {})
-        rows[did] = {
-            "id": did,
-            "env_id": meta.get("env_id"),
-            "total_steps": meta.get("total_steps"),
-            "total_episodes": meta.get("total_episodes"),
-            "size": sum(f.get("size", 0) for f in files.values()) or None,
-            "standard": True,
-            "status": "not installed",
-        }
-    for did in store.installed_ids():
-        manifest = store.read_manifest(store.dataset_dir(did)) or {}
-        meta = manifest.get("metadata", {})
-        problems = store.verify(did)
-        row = rows.setdefault(did, {"id": did, "standard": False})
-        row.update(
-            env_id=meta.get("env_id"),
-            total_steps=meta.get("total_steps"),
-            total_episodes=meta.get("total_episodes"),
-            size=sum(f["size"] for f in manifest.get("files", {}).values()),
-            status="DAMAGED" if problems else "installed, verified",
-        )
-        std = offered.get(did)
-        if std and not problems:
-            std_sha = {n: f.get("sha256") for n, f in std.get("files", {}).items()}
-            mine = {n: f["sha256"] for n, f in manifest.get("files", {}).items()}
-            if std_sha and std_sha != mine:
-                row["status"] = "installed, differs from catalog"
+        rows[did] = _offered_row(did, entry)
+    for entry in store.scan():
+        _merge_store_row(rows, entry, offered.get(entry.id))
     for did in local_minari_ids():
         rows.setdefault(did, {"id": did, "standard": False, "status": "minari (local)"})
     return [rows[k] for k in sorted(rows)]
+
+
+def _offered_row(did: str, entry) -> dict:
+    """A catalog or mirror entry as a row; a malformed one is shown, not a traceback."""
+    row = {"id": did, "env_id": None, "total_steps": None, "total_episodes": None,
+           "size": None, "standard": True, "status": "not installed"}
+    if not isinstance(entry, dict):
+        return {**row, "status": "listed, malformed entry"}
+    meta = entry.get("metadata", entry)
+    meta = meta if isinstance(meta, dict) else {}
+    files = entry.get("files")
+    files = files if isinstance(files, dict) else {}
+    sizes = [f.get("size") for f in files.values() if isinstance(f, dict)]
+    row.update(
+        env_id=meta.get("env_id") if isinstance(meta.get("env_id"), str) else None,
+        total_steps=meta.get("total_steps"),
+        total_episodes=meta.get("total_episodes"),
+        size=sum(x for x in sizes if isinstance(x, int) and x > 0) or None,
+    )
+    return row
+
+
+def _merge_store_row(rows: dict[str, dict], entry, std: dict | None) -> None:
+    """The store's view of one dataset folder (installed, damaged or unreadable)."""
+    from offbench.data import store
+
+    row = rows.setdefault(entry.id, {"id": entry.id, "standard": False})
+    if entry.manifest is None:
+        unreadable = (entry.problem or "").startswith("unreadable")
+        row.update(status="unreadable" if unreadable else "DAMAGED", problems=[entry.problem],
+                   size=None)
+        return
+    manifest = entry.manifest
+    meta = manifest.get("metadata", {})
+    problems = store.verify(entry.id)
+    row.update(
+        env_id=meta.get("env_id"),
+        total_steps=meta.get("total_steps"),
+        total_episodes=meta.get("total_episodes"),
+        size=sum(f["size"] for f in manifest["files"].values()),
+        status="DAMAGED" if problems else "installed, verified",
+    )
+    if problems:
+        row["problems"] = problems
+    if std and not problems and isinstance(std.get("files"), dict):
+        std_sha = {n: f.get("sha256") for n, f in std["files"].items() if isinstance(f, dict)}
+        mine = {n: f["sha256"] for n, f in manifest["files"].items()}
+        if std_sha and std_sha != mine:
+            row["status"] = "installed, differs from catalog"

@@ -14,14 +14,21 @@ import json
 from pathlib import Path
 from typing import Any
 
-from offbench.errors import OffbenchError
+from offbench.errors import DamagedDataError, UnknownIdError, did_you_mean
 
 CATALOG = "catalog.json"
 
 
-def catalog_path() -> Path:
-    from offbench.data.mirror import bundled_mirror
+def bundled_mirror() -> Path:
+    """The ``datasets/`` folder at the repository root (a mirror of the standard datasets).
 
+    Located from this file, not from the top-level package, so ``data/`` needs neither
+    ``offbench/__init__`` nor ``mirror.py`` to find it.
+    """
+    return Path(__file__).resolve().parents[2] / "datasets"
+
+
+def catalog_path() -> Path:
     return bundled_mirror() / CATALOG
 
 
@@ -37,9 +44,12 @@ def load_catalog() -> dict[str, dict[str, Any]]:
 def _load(path: str, _mtime: int) -> dict[str, dict[str, Any]]:
     try:
         data = json.loads(Path(path).read_text())
-        return dict(data["datasets"])
+        datasets = dict(data["datasets"])
+        if not all(isinstance(v, dict) for v in datasets.values()):
+            raise TypeError("entry")
+        return datasets
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise OffbenchError(
+        raise DamagedDataError(
             f"the standard catalog {path} is unreadable ({type(exc).__name__}); "
             "restore it from git or regenerate it with scripts/build_catalog.py"
         ) from None
@@ -52,11 +62,9 @@ def standard_ids() -> list[str]:
 
 def entry(dataset_id: str) -> dict[str, Any]:
     """The catalog entry of a standard id, or a did-you-mean error."""
-    from offbench.errors import did_you_mean
-
     cat = load_catalog()
     if dataset_id not in cat:
-        raise OffbenchError(
+        raise UnknownIdError(
             f"'{dataset_id}' is not a standard dataset.{did_you_mean(dataset_id, cat)} "
             "`offbench datasets list` shows the catalog"
         )

@@ -10,11 +10,17 @@ bootstrap through it.
 
 from __future__ import annotations
 
+import json
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from offbench.errors import DamagedDataError
+
+_ENV_ID = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_./\-]{0,199}$")
 
 
 @dataclass
@@ -36,6 +42,11 @@ class Dataset:
     observation_space: gym.spaces.Space
     action_space: gym.spaces.Discrete
     metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # Whoever later makes the env (evaluation, Q-error) reads these fields; no
+        # Dataset, from the store, Minari or elsewhere, may carry one that imports.
+        check_env_fields(self.metadata, self.id)
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -100,3 +111,26 @@ def next_observations_from(
     ends = np.append(episode_starts[1:], n) - 1
     nxt[ends] = final_observations
     return nxt
+
+
+def check_env_fields(meta: dict[str, Any], where: str) -> None:
+    """``env_id`` (and ``env_spec``'s id) must be plain registry names: an id with a
+    ``module:`` prefix would make Gymnasium import that module when the env is made."""
+    ids = [("env_id", meta.get("env_id"))]
+    spec = meta.get("env_spec")
+    if spec is not None:
+        try:
+            parsed = json.loads(spec) if isinstance(spec, str) else spec
+            ids.append(("env_spec id", parsed.get("id")))
+        except (ValueError, AttributeError):
+            raise DamagedDataError(f"{where}: env_spec is not a JSON object") from None
+    for key, value in ids:
+        if value is None:
+            continue
+        if not isinstance(value, str) or not _ENV_ID.match(value):
+            module = value.split(":", 1)[0] if isinstance(value, str) and ":" in value else None
+            why = f"would import the module '{module}'" if module else "is not a plain env id"
+            raise DamagedDataError(
+                f"{where}: {key} {str(value)[:80]!r} {why}; offbench never imports what a "
+                "dataset names: refusing it"
+            )
