@@ -1,9 +1,12 @@
-"""Shared helpers for the mirror tests: a small installed dataset and an HTTP mirror server
-on 127.0.0.1 that can honour Range, drop a transfer halfway, flip a byte or answer 404."""
+"""Shared helpers for the mirror tests: a small installed dataset, crafted mirror indexes, and
+an HTTP mirror server on 127.0.0.1 that can honour Range (416 past the end), drop a transfer
+halfway, flip a byte, answer 404 or stream without end."""
 
 from __future__ import annotations
 
+import hashlib
 import http.server
+import json
 import socket
 import threading
 from pathlib import Path
@@ -46,6 +49,28 @@ def store_snapshot() -> dict[str, bytes]:
             if p.is_file() and p.name != ".lock"}
 
 
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def reindex(root: Path) -> dict:
+    """Recompute every listed file's sha256 and size from the mirror's files (after crafting
+    one), data files first so each manifest can name its data's new hash; returns the index."""
+    root = Path(root)
+    index = json.loads((root / "index.json").read_text())
+    for entry in index["datasets"].values():
+        files = entry["files"]
+        data, manifest = root / files["data.h5"]["path"], root / files["manifest.json"]["path"]
+        files["data.h5"].update(sha256=sha256(data), size=data.stat().st_size)
+        m = json.loads(manifest.read_text())
+        m["files"]["data.h5"].update(sha256=files["data.h5"]["sha256"],
+                                     size=files["data.h5"]["size"])
+        manifest.write_text(json.dumps(m, indent=2, sort_keys=True))
+        files["manifest.json"].update(sha256=sha256(manifest), size=manifest.stat().st_size)
+    (root / "index.json").write_text(json.dumps(index, indent=2, sort_keys=True))
+    return index
+
+
 class MirrorHandler(http.server.BaseHTTPRequestHandler):
     """Serves ``server.root`` with single-range support; misbehaves as ``server`` says."""
 
@@ -56,6 +81,14 @@ class MirrorHandler(http.server.BaseHTTPRequestHandler):
         srv = self.server
         rel = self.path.lstrip("/")
         srv.requests.append((rel, self.headers.get("Range")))
+        if rel in srv.endless:  # no Content-Length, bytes until the client goes away
+            self.send_response(200)
+            self.end_headers()
+            try:
+                while True:
+                    self.wfile.write(b"\0" * 65536)
+            except OSError:
+                return
         path = srv.root / rel
         if rel in srv.missing or not path.is_file():
             self.send_error(404)
@@ -70,6 +103,9 @@ class MirrorHandler(http.server.BaseHTTPRequestHandler):
         if rng and rng.startswith("bytes=") and not srv.ignore_range:
             start = int(rng[len("bytes="):].split("-")[0])
             status = 206
+            if start >= len(data):
+                self.send_error(416)
+                return
         body = data[start:]
         self.send_response(status)
         self.send_header("Content-Length", str(len(body)))
@@ -99,6 +135,7 @@ class MirrorServer:
         self.httpd.flip = set()
         self.httpd.missing = set()
         self.httpd.ignore_range = False
+        self.httpd.endless = set()
         self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}"
         self._thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
 

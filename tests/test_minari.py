@@ -133,3 +133,29 @@ def test_export_refuses_to_overwrite_a_minari_dataset():
     export_to_minari(ds)
     with pytest.raises(OffbenchError, match="already exists"):
         export_to_minari(ds)
+
+
+def test_a_failed_export_leaves_nothing_half_made(monkeypatch):
+    import minari
+    from _mirror_fixtures import install_random_dataset
+
+    from offbench.data.minari_io import local_minari_ids, minari_root
+
+    install_random_dataset("t/cartpole/small-v0", steps=100)
+    ds = offbench.load_dataset("t/cartpole/small-v0")
+    real = minari.create_dataset_from_buffers
+
+    def dies_halfway(dataset_id, buffer, **kw):
+        real(dataset_id, buffer[:1], **kw)  # Minari has written folders and files by now
+        raise RuntimeError("killed halfway")
+
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", dies_halfway)
+    with pytest.raises(OffbenchError, match="nothing was written"):
+        export_to_minari(ds, "mirror/cartpole/small-v0")
+    assert not minari_root().exists() or not any(minari_root().iterdir())
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", real)
+    assert export_to_minari(ds, "mirror/cartpole/small-v0") == "mirror/cartpole/small-v0"
+    assert local_minari_ids() == ["mirror/cartpole/small-v0"]
+    assert minari.list_local_datasets().keys() == {"mirror/cartpole/small-v0"}
+    assert {"mirror", "mirror/cartpole"} <= set(minari.namespace.list_local_namespaces())
+    assert len(load_minari("mirror/cartpole/small-v0")) == len(ds)

@@ -167,7 +167,7 @@ def test_disk_error_leaves_the_store_as_it_was(published, monkeypatch):
     def full_disk(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(mirror.shutil, "copyfile", full_disk)
+    monkeypatch.setattr(mirror, "_move", full_disk)
     with pytest.raises(OffbenchError, match="disk error.*No space left"):
         mirror.download(DID, remote=str(root))
     assert store_snapshot() == before

@@ -1,24 +1,37 @@
-"""Minari interop, both ways, through Minari's public API only.
+"""Minari interop, both ways, through Minari's public API.
 
-Export writes a real Minari dataset with ``minari.create_dataset_from_buffers``;
-import reads any local Minari dataset with a discrete action space through
-``minari.load_dataset`` and flattens its episodes into offbench's arrays.
+Export writes a real Minari dataset with ``minari.create_dataset_from_buffers``, built in a
+hidden staging folder under Minari's root and renamed into place, so a failed or killed
+export leaves nothing half-made. Import reads any local Minari dataset with a discrete action
+space through ``minari.load_dataset``, checks every episode (shapes, dtypes, lengths) and
+flattens them into offbench's arrays; a foreign dataset that cannot be read says why.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import itertools
 import os
+import threading
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
+from offbench import fs
 from offbench.data.dataset import Dataset
 from offbench.data.integrity import check_dataset
-from offbench.errors import OffbenchError
+from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
 
 _MINARI_META = ("algorithm_name", "author", "author_email", "code_permalink", "description")
+_NAMESPACE_FILE = "namespace_metadata.json"  # Minari's marker of a namespace folder
+# What reading a damaged HDF5 file or its metadata raises inside h5py and Minari.
+_READ_ERRORS = (OSError, KeyError, ValueError, TypeError, IndexError, AttributeError,
+                RuntimeError)
+_ENV_LOCK = threading.Lock()
 
 
 def minari_root() -> Path:
@@ -28,25 +41,74 @@ def minari_root() -> Path:
 
 
 def local_minari_ids() -> list[str]:
-    import minari
+    """Ids of the local Minari datasets: folders holding a ``data`` folder, as Minari lays
+    them out. Damaged ones are listed too, so loading one says what is wrong with it
+    (``minari.list_local_datasets`` skips them, or raises on a folder name it cannot parse)."""
+    root = minari_root()
+    ids: list[str] = []
 
-    try:
-        return sorted(minari.list_local_datasets().keys())
-    except Exception:  # a broken foreign dataset must not break offbench's listing
-        return []
+    def walk(folder: Path, rel: str) -> None:
+        if rel and (folder / "data").is_dir():
+            ids.append(rel)
+            return
+        for child in sorted(folder.iterdir()):
+            if child.is_dir() and not child.is_symlink() and not child.name.startswith("."):
+                walk(child, f"{rel}/{child.name}" if rel else child.name)
+
+    if root.is_dir():
+        walk(root, "")
+    return sorted(ids)
+
+
+def check_minari_id(minari_id: str) -> str:
+    """Refuse an id Minari cannot store (its own ``(namespace/)name-vN`` rule, namespaces of
+    two characters or more) or one whose segments would leave Minari's folder."""
+    from minari.dataset.minari_dataset import DATASET_ID_RE
+
+    m = DATASET_ID_RE.fullmatch(minari_id) if isinstance(minari_id, str) else None
+    parts = minari_id.split("/") if m else []
+    if not m or m.group("version") is None or any(p in ("", ".", "..") for p in parts):
+        raise InvalidInputError(
+            f"'{minari_id}' is not a Minari dataset id: Minari needs (namespace/)name-vN with "
+            "letters, digits, '-' and '_' only, and namespaces of two characters or more; "
+            "pass another with --minari-id"
+        )
+    return minari_id
+
+
+# ---- export ---------------------------------------------------------------------------
 
 
 def export_to_minari(ds: Dataset, minari_id: str | None = None) -> str:
     """Write ``ds`` as a Minari dataset; returns the Minari id."""
-    import minari
+    target = check_minari_id(minari_id or ds.id)
+    root = minari_root()
+    final = root.joinpath(*target.split("/"))
+    if os.path.lexists(final):
+        raise _exists(target)
+    buffers = _episode_buffers(ds)
+    refs = {}
+    if ds.ref_min_score is not None and ds.ref_max_score is not None:
+        refs = {"ref_min_score": float(ds.ref_min_score), "ref_max_score": float(ds.ref_max_score)}
+    with fs.staging_dir(root, "minari-export") as staged:
+        with _minari_datasets_path(staged), warnings.catch_warnings():
+            # Minari warns when no contact e-mail or separate eval env is given; neither applies.
+            warnings.filterwarnings("ignore", message=".*(author_email|eval_env).*")
+            _create(target, buffers, ds, refs)
+        _move_into_place(staged, root, target)
+    return target
+
+
+def _exists(target: str) -> OffbenchError:
+    return OffbenchError(
+        f"Minari dataset {target} already exists; pass another id with --minari-id "
+        f"or remove it with `minari delete {target}`"
+    )
+
+
+def _episode_buffers(ds: Dataset) -> list:
     from minari.data_collector import EpisodeBuffer
 
-    target = minari_id or ds.id
-    if target in local_minari_ids():
-        raise OffbenchError(
-            f"Minari dataset {target} already exists; pass another id with --minari-id "
-            f"or remove it with `minari delete {target}`"
-        )
     buffers = []
     for i, (s, e) in enumerate(zip(ds.episode_starts, ds.episode_ends, strict=True)):
         # Minari episodes carry T+1 observations: the final one is the last next_obs.
@@ -61,88 +123,198 @@ def export_to_minari(ds: Dataset, minari_id: str | None = None) -> str:
                 truncations=ds.truncations[s:e].tolist(),
             )
         )
+    return buffers
+
+
+@contextlib.contextmanager
+def _minari_datasets_path(path: Path) -> Iterator[None]:
+    """Point Minari's root at ``path`` for the duration (Minari reads it on every call).
+
+    The lock keeps two exports in one process from swapping each other's root; the
+    variable is process-wide, so nothing else in offbench touches Minari meanwhile.
+    """
+    with _ENV_LOCK:
+        old = os.environ.get("MINARI_DATASETS_PATH")
+        os.environ["MINARI_DATASETS_PATH"] = str(path)
+        try:
+            yield
+        finally:
+            if old is None:
+                os.environ.pop("MINARI_DATASETS_PATH", None)
+            else:
+                os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def _create(target: str, buffers: list, ds: Dataset, refs: dict) -> None:
+    import minari
+
     meta = ds.metadata
-    env_id = meta.get("env_id")
-    refs = {}
-    if ds.ref_min_score is not None and ds.ref_max_score is not None:
-        refs = {"ref_min_score": float(ds.ref_min_score), "ref_max_score": float(ds.ref_max_score)}
-    with warnings.catch_warnings():
-        # Minari warns when no contact e-mail or separate eval env is given; neither applies.
-        warnings.filterwarnings("ignore", message=".*(author_email|eval_env).*")
-        _create(minari, target, buffers, env_id, ds, meta, refs)
-    return target
+    try:
+        minari.create_dataset_from_buffers(
+            dataset_id=target,
+            buffer=buffers,
+            env=meta.get("env_id") or None,
+            observation_space=ds.observation_space,
+            action_space=ds.action_space,
+            algorithm_name=meta.get("algorithm_name") or "unknown",
+            code_permalink=meta.get("code_permalink"),
+            author=meta.get("author") or "offbench",
+            description=meta.get("description") or f"Exported by offbench from {ds.id}",
+            **refs,
+        )
+    except OSError:
+        raise  # a full or read-only disk: the CLI says so in one line
+    except Exception as exc:  # Minari's own checks of ids, spaces and episodes
+        raise InvalidInputError(
+            f"Minari refused to write {target} from {ds.id} ({type(exc).__name__}: {exc}); "
+            "nothing was written"
+        ) from None
 
 
-def _create(minari, target, buffers, env_id, ds, meta, refs) -> None:
-    minari.create_dataset_from_buffers(
-        dataset_id=target,
-        buffer=buffers,
-        env=env_id if env_id else None,
-        observation_space=ds.observation_space,
-        action_space=ds.action_space,
-        algorithm_name=meta.get("algorithm_name") or "unknown",
-        code_permalink=meta.get("code_permalink"),
-        author=meta.get("author") or "offbench",
-        description=meta.get("description") or f"Exported by offbench from {ds.id}",
-        **refs,
-    )
+def _move_into_place(staged: Path, root: Path, target: str) -> None:
+    """Rename the finished dataset folder out of staging, then give every namespace above it
+    Minari's marker file if it lacks one (as ``create_namespace`` would have)."""
+    parts = target.split("/")
+    final = root.joinpath(*parts)
+    fs.make_dirs(final.parent)
+    if os.path.lexists(final):
+        raise _exists(target)
+    try:
+        os.rename(staged.joinpath(*parts), final)
+    except OSError as exc:
+        if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):  # another export won the race
+            raise _exists(target) from None
+        raise
+    for depth in range(1, len(parts)):
+        marker = staged.joinpath(*parts[:depth], _NAMESPACE_FILE)
+        dest = root.joinpath(*parts[:depth], _NAMESPACE_FILE)
+        if marker.is_file() and not dest.exists():
+            fs.atomic_write(dest, marker.read_bytes())
+
+
+# ---- import ---------------------------------------------------------------------------
 
 
 def load_minari(minari_id: str) -> Dataset:
-    """Load a local Minari dataset into offbench's flat view."""
+    """Load a local Minari dataset into offbench's flat view; a damaged one is one line."""
     import minari
 
     try:
         mds = minari.load_dataset(minari_id)
-    except Exception as exc:
-        raise OffbenchError(f"could not open Minari dataset {minari_id}: {exc}") from None
+    except FileNotFoundError:
+        raise UnknownIdError(
+            f"no local Minari dataset {minari_id} under {minari_root()}; "
+            "`offbench datasets list` shows what is available"
+        ) from None
+    except _READ_ERRORS as exc:
+        raise _damaged(minari_id, "it cannot be opened", exc) from None
     if not isinstance(mds.action_space, gym.spaces.Discrete):
-        raise OffbenchError(
+        raise InvalidInputError(
             f"Minari dataset {minari_id} has action space {mds.action_space}, not Discrete; "
             "offbench handles discrete-action datasets only"
         )
     if not isinstance(mds.observation_space, gym.spaces.Box):
-        raise OffbenchError(
+        raise InvalidInputError(
             f"Minari dataset {minari_id} has observation space {mds.observation_space}; "
             "offbench needs a flat Box observation space"
         )
-    obs, nxt, act, rew, term, trunc, starts = [], [], [], [], [], [], []
-    n = 0
-    for ep in mds.iterate_episodes():
-        o = np.asarray(ep.observations, dtype=np.float32)
-        t = len(ep.actions)
-        obs.append(o[:-1])
-        nxt.append(o[1:])
-        act.append(np.asarray(ep.actions, dtype=np.int64).reshape(t))
-        rew.append(np.asarray(ep.rewards, dtype=np.float32))
-        term.append(np.asarray(ep.terminations, dtype=bool))
-        trunc.append(np.asarray(ep.truncations, dtype=bool))
+    arrays = _read_episodes(mds, minari_id)
+    ds = Dataset(
+        id=minari_id,
+        **arrays,
+        observation_space=mds.observation_space,
+        action_space=mds.action_space,
+        metadata=_metadata(mds, minari_id),
+    )
+    try:
+        check_dataset(ds)
+    except DamagedDataError:
+        raise
+    except OffbenchError as exc:
+        raise DamagedDataError(f"Minari dataset {minari_id} is damaged: {exc}") from None
+    return ds
+
+
+def _damaged(minari_id: str, what: str, exc: BaseException | None = None) -> DamagedDataError:
+    why = f" ({type(exc).__name__}: {str(exc)[:160]})" if exc is not None else ""
+    return DamagedDataError(
+        f"Minari dataset {minari_id} is damaged: {what}{why}; re-create or re-download it "
+        f"with Minari (`minari delete {minari_id}` removes it)"
+    )
+
+
+def _read_episodes(mds, minari_id: str) -> dict[str, np.ndarray]:
+    obs_shape = tuple(mds.observation_space.shape)
+    cols: dict[str, list] = {k: [] for k in ("obs", "nxt", "act", "rew", "term", "trunc")}
+    starts, n = [], 0
+    episodes = iter(mds.iterate_episodes())
+    for i in itertools.count():
+        try:  # only Minari's reading is guarded: a bug of ours keeps its traceback
+            ep = next(episodes)
+        except StopIteration:
+            break
+        except _READ_ERRORS as exc:
+            raise _damaged(minari_id, f"episode {i} cannot be read", exc) from None
+        t = _episode_into(ep, obs_shape, cols,
+                          lambda what, i=i: _damaged(minari_id, f"episode {i} {what}"))
         starts.append(n)
         n += t
     if n == 0:
-        raise OffbenchError(f"Minari dataset {minari_id} holds no transitions")
-    info = mds.storage.metadata
+        raise _damaged(minari_id, "it holds no transitions")
+    return {
+        "observations": np.concatenate(cols["obs"]),
+        "next_observations": np.concatenate(cols["nxt"]),
+        "actions": np.concatenate(cols["act"]),
+        "rewards": np.concatenate(cols["rew"]),
+        "terminations": np.concatenate(cols["term"]),
+        "truncations": np.concatenate(cols["trunc"]),
+        "episode_starts": np.asarray(starts, dtype=np.int64),
+    }
+
+
+def _episode_into(ep, obs_shape: tuple, cols: dict[str, list], bad) -> int:
+    """Check one episode's arrays and append them to ``cols``; returns its length."""
+    act = np.asarray(ep.actions)
+    t = len(act)
+    if act.dtype.kind not in "iu":
+        raise bad(f"has {act.dtype} actions, not integers (a Discrete space's actions)")
+    if act.size != t:
+        raise bad(f"has actions of shape {act.shape}, expected ({t},)")
+    obs = np.asarray(ep.observations)
+    if obs.dtype.kind not in "biuf" or obs.shape != (t + 1, *obs_shape):
+        raise bad(f"has observations of shape {obs.shape} and dtype {obs.dtype}, expected "
+                  f"{(t + 1, *obs_shape)} numbers for {t} actions")
+    columns = {}
+    for name, kinds in (("rewards", "biuf"), ("terminations", "bu"), ("truncations", "bu")):
+        a = np.asarray(getattr(ep, name))
+        if a.dtype.kind not in kinds or a.shape != (t,):
+            raise bad(f"has {name} of shape {a.shape} and dtype {a.dtype}, expected ({t},) "
+                      + ("numbers" if name == "rewards" else "booleans"))
+        columns[name] = a
+    cols["obs"].append(obs[:-1].astype(np.float32))
+    cols["nxt"].append(obs[1:].astype(np.float32))
+    cols["act"].append(act.reshape(t).astype(np.int64))
+    cols["rew"].append(columns["rewards"].astype(np.float32))
+    cols["term"].append(columns["terminations"].astype(bool))
+    cols["trunc"].append(columns["truncations"].astype(bool))
+    return t
+
+
+def _metadata(mds, minari_id: str) -> dict:
+    try:
+        info = mds.storage.metadata
+        spec = mds.spec.env_spec if hasattr(mds, "spec") else None
+    except _READ_ERRORS as exc:
+        raise _damaged(minari_id, "its metadata cannot be read", exc) from None
     meta = {k: info[k] for k in _MINARI_META if info.get(k) is not None}
     for k in ("ref_min_score", "ref_max_score"):
         if info.get(k) is not None:
-            meta[k] = float(info[k])
-    spec = mds.spec.env_spec if hasattr(mds, "spec") else None
+            try:
+                meta[k] = float(info[k])
+            except (TypeError, ValueError):
+                raise _damaged(minari_id, f"its {k} {info[k]!r} is not a number") from None
     if spec is not None:
         meta["env_id"] = spec.id
         meta["env_spec"] = spec.to_json()
     meta["source"] = f"minari:{minari_id}"
-    ds = Dataset(
-        id=minari_id,
-        observations=np.concatenate(obs),
-        actions=np.concatenate(act),
-        rewards=np.concatenate(rew),
-        next_observations=np.concatenate(nxt),
-        terminations=np.concatenate(term),
-        truncations=np.concatenate(trunc),
-        episode_starts=np.asarray(starts, dtype=np.int64),
-        observation_space=mds.observation_space,
-        action_space=mds.action_space,
-        metadata=meta,
-    )
-    check_dataset(ds)
-    return ds
+    return meta
