@@ -25,11 +25,11 @@ import subprocess
 import sys
 import time
 
+from offbench.agents import builtin_names, spec
 from offbench.report import GRID_DATASET
-from offbench.report.qerror import NOT_Q_LEARNERS
 
 # ---- the protocol of the committed leaderboards ------------------------------------
-ALGOS = ["dql", "cql", "iql", "diql", "bc"]
+ALGOS = builtin_names()  # dql, cql, iql, diql, bc: every built-in, in the specs' order
 SEEDS = "0-4"
 NUM_UPDATES = 10_000
 EVAL_EVERY = 500
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             run(offbench + ["eval", "--algo", algo, "--dataset", dataset, *protocol,
                             "--out", args.runs, "--resume", "--quiet",
                             *[x for s in own for x in ("--set", s)]])
-    q_algos = [a for a in algos if a not in NOT_Q_LEARNERS]  # BC has no Q values
+    q_algos = [a for a in algos if spec(a).has_q_values]  # BC has no Q values
     if q_algos:
         own = [s for s in sets if any(_applies(s, a) for a in q_algos)]
         run(offbench + ["qerror", "--algo", ",".join(q_algos), "--dataset", args.grid_dataset,

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import io
 import math
+import re
 
 import pytest
 import torch
 
-from offbench.agents import ALGOS, config_options, get_algo, make_config
-from offbench.errors import OffbenchError
+from offbench.agents import ALGOS, AlgoSpec, config_options, get_algo, make_config, spec
+from offbench.agents import registry as reg
+from offbench.errors import InvalidInputError, OffbenchError, UnknownIdError
 from tests._agent_fixtures import tiny_batch_source
 
 EXTERNAL = "tests._agent_fixtures:ToyAgent"
@@ -48,11 +50,16 @@ def test_update_returns_finite_float_metrics_with_a_loss(name):
         assert math.isfinite(float(value)), key
 
 
+def _outputs(agent, obs):
+    """Q(s, .) for a Q-learner, the policy logits for BC: what ``act`` takes the argmax of."""
+    return agent.q_values(obs) if hasattr(agent, "q_values") else agent.logits(obs)
+
+
 @pytest.mark.parametrize("name", ALL)
-def test_act_and_q_values_shapes(name):
+def test_act_and_outputs_shapes(name):
     agent, data, _ = _make(name)
     obs = data.obs[:7]
-    q = agent.q_values(obs)
+    q = _outputs(agent, obs)
     a = agent.act(obs)
     assert q.shape == (7, NUM_ACTIONS)
     assert a.shape == (7,) and a.dtype == torch.int64
@@ -69,10 +76,10 @@ def test_state_dict_round_trip_gives_identical_actions(name):
     buf.seek(0)
     clone, _, _ = _make(name, seed=1)
     obs = torch.randn(200, OBS_DIM, generator=torch.Generator().manual_seed(5))
-    assert not torch.equal(clone.q_values(obs), agent.q_values(obs))
+    assert not torch.equal(_outputs(clone, obs), _outputs(agent, obs))
     clone.load_state_dict(torch.load(buf, weights_only=False))
     assert torch.equal(clone.act(obs), agent.act(obs))
-    assert torch.equal(clone.q_values(obs), agent.q_values(obs))
+    assert torch.equal(_outputs(clone, obs), _outputs(agent, obs))
     # optimizer state came along too: both continue identically
     g1, g2 = torch.Generator().manual_seed(9), torch.Generator().manual_seed(9)
     assert _run(agent, data, g1, 5) == _run(clone, data, g2, 5)
@@ -105,8 +112,10 @@ def test_loading_another_agents_state_is_one_clear_error():
 
 
 def test_unknown_algo_gets_did_you_mean():
-    with pytest.raises(OffbenchError, match="Did you mean 'diql'"):
+    with pytest.raises(UnknownIdError, match="Did you mean 'diql'"):
         get_algo("diqll")
+    with pytest.raises(UnknownIdError, match="Did you mean 'cql'"):
+        spec("cqll")
 
 
 @pytest.mark.parametrize("path, match", [
@@ -122,9 +131,51 @@ def test_bad_external_paths_are_clear(path, match):
 def test_entry_point_plugins_are_found(monkeypatch):
     import offbench.agents as agents
 
-    monkeypatch.setattr(agents, "_plugins", lambda: {"toy": EXTERNAL})
+    monkeypatch.setattr(reg, "_plugins", lambda: {"toy": EXTERNAL})
     assert agents.get_algo("toy").__name__ == "ToyAgent"
-    assert "toy" in agents.algo_names()
+    assert agents.algo_names()[-1] == "toy"  # after the registered ones
+    toy = spec("toy")
+    assert (toy.entry_point, toy.stackable, toy.has_q_values) == (EXTERNAL, False, True)
+
+
+def test_builtin_specs_are_the_one_source():
+    assert list(ALGOS) == reg.builtin_names() == ["dql", "cql", "iql", "diql", "bc"]
+    for name in ALGOS:
+        s = spec(name)
+        cls = s.load()
+        assert s.stackable == reg.own_stackable(cls) is True
+        assert s.has_q_values == callable(getattr(cls, "q_values", None))
+    assert not spec("bc").has_q_values and callable(get_algo("bc").logits)
+    assert spec("dql").has_q_values
+
+
+def test_path_spec_is_read_off_the_class():
+    s = spec(EXTERNAL)
+    assert (s.name, s.stackable, s.has_q_values, s.order) == (
+        EXTERNAL, False, True, reg.UNREGISTERED_ORDER)
+    assert s.load().__name__ == "ToyAgent"
+
+
+def test_register_a_third_party_spec(monkeypatch):
+    monkeypatch.setattr(reg, "_REGISTRY", dict(reg._REGISTRY))
+    toy = reg.register(AlgoSpec("toy", EXTERNAL, has_q_values=True, order=2, label="Toy"))
+    assert spec("toy") is toy and get_algo("toy").__name__ == "ToyAgent"
+    assert reg.register(AlgoSpec("toy", EXTERNAL, order=2, label="Toy")) == toy  # same: fine
+    assert reg.display_order(["bc", "zzz", "toy", "dql"]) == ["dql", "toy", "bc", "zzz"]
+    with pytest.raises(InvalidInputError, match="already registered"):
+        reg.register(AlgoSpec("toy", "offbench.agents.dql:DQL"))
+    with pytest.raises(InvalidInputError, match="module:Class"):
+        reg.register(AlgoSpec("other", "no_colon"))
+
+
+def test_a_spec_cannot_promise_what_its_class_lacks(monkeypatch):
+    monkeypatch.setattr(reg, "_REGISTRY", dict(reg._REGISTRY))
+    reg.register(AlgoSpec("toy-stacked", EXTERNAL, stackable=True))
+    with pytest.raises(InvalidInputError, match="stackable = True"):
+        get_algo("toy-stacked")
+    reg.register(AlgoSpec("bc-as-q", "offbench.agents.bc:BC"))
+    with pytest.raises(InvalidInputError, match="no q_values"):
+        get_algo("bc-as-q")
 
 
 def test_make_config_parses_and_validates():
@@ -141,6 +192,53 @@ def test_make_config_parses_and_validates():
         make_config(cls, {"lr": "fast"})
     with pytest.raises(OffbenchError, match="--steps must be a positive integer"):
         make_config(cls, {"num_updates": 0})
+
+
+@pytest.mark.parametrize("algo, key, value, match", [
+    ("dql", "lr", "nan", "lr must be a finite number >= 0"),
+    ("dql", "lr", -1e-3, "lr must be a finite number >= 0"),
+    ("dql", "hidden", "-4", "hidden must be comma-separated integers from 1"),
+    ("dql", "hidden", "0", "hidden must be comma-separated integers from 1"),
+    ("dql", "hidden", "100000", "hidden must be comma-separated integers from 1 to 16384"),
+    ("dql", "batch_size", 0, "batch_size must be an integer from 1 to 65536"),
+    ("dql", "batch_size", "1000000000", "batch_size must be an integer from 1 to 65536"),
+    ("dql", "target_every", "0", "target_every must be a positive integer"),
+    ("dql", "gamma", "1.01", "gamma must be a number in [0, 1]"),
+    ("dql", "tau_polyak", "0", "tau_polyak must be a number in (0, 1]"),
+    ("dql", "threads", "0", "threads must be an integer from 1"),
+    ("dql", "seed", -1, "seed must be an integer from 0"),
+    ("dql", "device", "foo", "not a torch device"),
+    ("dql", "huber", 3, "huber must be true or false"),
+    ("iql", "expectile", "2", "expectile must be a number in (0, 1)"),
+    ("iql", "expectile", "0", "expectile must be a number in (0, 1)"),
+    ("iql", "awr_clip", "0", "awr_clip must be a finite number > 0"),
+    ("cql", "cql_alpha", "-1", "cql_alpha must be a finite number >= 0"),
+    ("diql", "rnd_lr", "inf", "rnd_lr must be a finite number >= 0"),
+    ("diql", "rnd_hidden", "0", "rnd_hidden must be comma-separated integers"),
+    ("diql", "rnd_updates", "-1", "rnd_updates must be an integer from 0"),
+])
+def test_config_fields_are_checked_against_their_bounds(algo, key, value, match):
+    with pytest.raises(InvalidInputError, match=re.escape(match)):
+        make_config(get_algo(algo), {key: value})
+
+
+def test_the_constructor_checks_too_and_normalizes():
+    cls = get_algo("iql").Config
+    with pytest.raises(InvalidInputError, match="expectile"):
+        cls(expectile=1.5)
+    with pytest.raises(InvalidInputError, match="lr must be"):
+        cls(lr="fast")
+    cfg = cls(hidden=[64, 64], gamma=1)  # as read back from config.json
+    assert cfg.hidden == (64, 64) and isinstance(cfg.gamma, float)
+    assert cls(lr=0.0).lr == 0.0  # a frozen net is legal (the hand-computed loss tests use it)
+
+
+def test_cuda_is_refused_where_there_is_none():
+    if torch.cuda.is_available():
+        assert make_config(get_algo("dql"), {"device": "cuda"}).device == "cuda"
+        return
+    with pytest.raises(InvalidInputError, match="no CUDA"):
+        make_config(get_algo("dql"), {"device": "cuda"})
 
 
 def test_every_option_has_help():
@@ -222,3 +320,16 @@ def test_mlp_forward_and_grads_match_sequential():
     assert all(torch.equal(a, b) for a, b in zip(*grads, strict=True))
     assert list(fast.state_dict()) == ["0.weight", "0.bias", "2.weight", "2.bias",
                                        "4.weight", "4.bias"]
+
+
+TOY_SPEC = AlgoSpec("toyspec", EXTERNAL, has_q_values=True, order=7, label="Toy")
+
+
+def test_a_plugin_can_point_at_its_spec(monkeypatch):
+    monkeypatch.setattr(reg, "_REGISTRY", dict(reg._REGISTRY))
+    monkeypatch.setattr(reg, "_plugins", lambda: {"toyspec": "tests.test_agents:TOY_SPEC",
+                                                  "misnamed": "tests.test_agents:TOY_SPEC"})
+    assert spec("toyspec") == TOY_SPEC and get_algo("toyspec").__name__ == "ToyAgent"
+    assert reg.display_label("toyspec") == "Toy"
+    with pytest.raises(InvalidInputError, match="points at the spec of 'toyspec'"):
+        spec("misnamed")

@@ -226,3 +226,17 @@ def test_catalog_sha_and_reference_sources_are_used(board, monkeypatch):
     assert doc["dataset"]["sha_source"] == "catalog"
     assert doc["dataset"]["ref_min_source"] == "catalog: random policy"
     assert sorted(e["seed"] for e in doc["excluded"]) == [5, 7]
+
+
+def test_table_stems_keep_every_dot_and_follow_run_path(tmp_path):
+    from offbench.report.leaderboard import table_file
+    from offbench.report.runs_index import algo_folder, dataset_folder, dataset_id_from_folder
+    from offbench.train.runs import run_path
+
+    for did in ("lab/cp-1.5m-v0", "lab/cp-1.9m-v0", "a/b/c.d-v12", DS):
+        d = run_path(tmp_path, did, "pkg.mod:Agent", 3)
+        assert d.relative_to(tmp_path).parts == (dataset_folder(did), algo_folder("pkg.mod:Agent"),
+                                                 "seed3")
+        assert table_file(tmp_path, did, "md") == tmp_path / f"{dataset_folder(did)}.md"
+        assert dataset_id_from_folder(dataset_folder(did)) == did
+    assert table_file(tmp_path, "lab/cp-1.5m-v0", "json").name == "lab__cp-1.5m-v0.json"

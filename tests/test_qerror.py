@@ -93,8 +93,9 @@ def test_qerror_refuses_what_it_cannot_score(tmp_path):
     from tests._data_fixtures import write_hand_built
 
     did, _ = write_grid_dataset()
-    with pytest.raises(OffbenchError, match="logits"):
-        run_qerror(["bc"], [0], dataset_id=did, runs_dir=tmp_path, out=tmp_path)
+    with pytest.raises(OffbenchError, match="has no Q-values"):  # by its spec, before training
+        run_qerror(["bc"], [0], dataset_id=did, runs_dir=tmp_path / "r", out=tmp_path / "o")
+    assert not (tmp_path / "r").exists() and not (tmp_path / "o").exists()
     other = write_hand_built("test/hand/cart-v0")
     with pytest.raises(OffbenchError):
         run_qerror(["dql"], [0], dataset_id=other, runs_dir=tmp_path, out=tmp_path)
@@ -116,4 +117,4 @@ def test_cli_qerror_json(tmp_path):
     res = runner.invoke(app, args)
     assert res.exit_code == 0 and "Q error on" in res.output
     res = runner.invoke(app, ["qerror", "--algo", "bc", "--dataset", GRID_DS])
-    assert res.exit_code == 2 and "logits" in res.output
+    assert res.exit_code == 2 and "has no Q-values" in res.output

@@ -94,3 +94,16 @@ def test_moving_average_trailing_and_shrinking():
 def test_mean_std_uses_sample_std():
     assert stats.mean_std([1.0, 3.0]) == (2.0, pytest.approx(np.sqrt(2.0)))
     assert stats.mean_std([4.0]) == (4.0, None)
+
+
+@pytest.mark.parametrize("reps", [0, 99, 100_001, 10**9, True, 2.5])
+def test_bootstrap_size_is_bounded(reps):
+    from offbench.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="--reps must be from 100 to 100000"):
+        stats.check_reps(reps)
+
+
+def test_bootstrap_size_bounds_are_inclusive():
+    stats.check_reps(stats.MIN_REPS)
+    stats.check_reps(stats.MAX_REPS)

@@ -1,9 +1,9 @@
-"""The agent interface (one Protocol), the shared config, batches and the shared Q-agent core.
+"""The agent interface (one Protocol), the shared config, batches and the shared agent core.
 
 A new method implements :class:`Agent` in one file: a ``Config`` dataclass (subclass
-:class:`AgentConfig` to inherit the shared names), a constructor
-``Agent(config, obs_dim, num_actions)``, ``update``, ``q_values``, ``act``,
-``state_dict`` / ``load_state_dict`` and, optionally, ``pretrain``. Nothing else in
+:class:`AgentConfig` to inherit the shared names and their checks), a constructor
+``Agent(config, obs_dim, num_actions)``, ``update``, ``act``, ``state_dict`` /
+``load_state_dict`` and, optionally, ``q_values`` and ``pretrain``. Nothing else in
 offbench needs to change: ``offbench eval --algo mypkg.mod:MyAgent`` loads it.
 """
 
@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from offbench.agents.config import AgentConfig, option  # noqa: F401  (re-exported)
 from offbench.agents.nets import adam, frozen_copy, hard_update, mlp, polyak_update
-from offbench.errors import OffbenchError
+from offbench.errors import DamagedDataError
 
 
 class Batch(NamedTuple):
@@ -64,7 +64,7 @@ class Transitions:
     def sample(self, batch_size: int, generator: torch.Generator | list[torch.Generator]) -> Batch:
         """Uniform minibatch: one ``randint`` and one ``index_select`` per field.
 
-        With a list of S generators (one per seed of a batched agent) the fields get a
+        With a list of S generators (one per seed of a stacked agent) the fields get a
         leading seed dim, ``(S, B, ...)``, and row i is exactly what generator i alone draws.
         """
         device = self.actions.device
@@ -87,15 +87,15 @@ class Agent(Protocol):
     """What the train loop, evaluation and checkpoints need from an agent.
 
     ``update`` returns detached 0-d tensors (or floats); the loop averages them on the
-    device and converts to floats once per ``log_every`` updates, so an update never
-    forces a host sync. The metrics include ``loss``, the objective being minimized.
-    An agent may also define ``pretrain(data: Transitions, generator) -> dict`` (run once
-    before the first update, e.g. DIQL's RND predictor) and a ``Config`` class attribute.
-    The loop reads ``seed, batch_size, num_updates, eval_every, eval_episodes`` from the
-    config, and ``log_every, device, threads`` when present.
+    device and converts to floats once per logging interval, so an update never forces
+    a host sync. The metrics include ``loss``, the objective being minimized. An agent
+    may also define ``pretrain(data: Transitions, generator) -> dict`` (run once before
+    the first update, e.g. DIQL's RND predictor), a ``Config`` class attribute, and
+    ``q_values(obs) -> (N, A)`` when its outputs are action values (its spec then says
+    ``has_q_values``; the grid-world Q error needs it).
 
-    An agent class that sets ``batchable = True`` itself (not inherited: a subclass
-    with a new ``update`` must vouch for it again) also accepts ``num_seeds=S`` in its
+    An agent class that sets ``stackable = True`` itself (not inherited: a subclass
+    with a new ``update`` must vouch for it again) also accepts ``stack_size=S`` in its
     constructor and then trains S independent seeds at once on ``(S, B, ...)`` batches,
     returning ``(S,)`` metrics (see :mod:`offbench.agents.batched`); others are trained
     one seed at a time.
@@ -105,8 +105,6 @@ class Agent(Protocol):
 
     def update(self, batch: Batch) -> dict[str, float | Tensor]: ...
 
-    def q_values(self, obs: Tensor | np.ndarray) -> Tensor: ...
-
     def act(self, obs: Tensor | np.ndarray) -> Tensor: ...
 
     def state_dict(self) -> dict[str, Any]: ...
@@ -114,7 +112,7 @@ class Agent(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
-# Losses reduce over the last (batch) dim only: a batched agent gets one loss per seed,
+# Losses reduce over the last (batch) dim only: a stacked agent gets one loss per seed,
 # and sums them for backward, which keeps each seed's gradient exactly its own.
 
 
@@ -136,24 +134,25 @@ def pick(values: Tensor, actions: Tensor) -> Tensor:
     return values.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
 
-class QAgent:
-    """Shared core of the built-in agents: Q net, target copy, Adam, acting, state.
+class NetAgent:
+    """Shared core of the built-in agents: a main net ``q``, its target copy, Adam, acting.
 
-    Subclasses (one level, never deeper) add their networks in ``__init__`` and write
-    ``update`` with ``dim=-1`` reductions, so the same code trains one seed on ``(B, ...)``
-    batches or ``num_seeds`` stacked seeds on ``(S, B, ...)``. Every ``nn.Module`` and
-    optimizer attribute is saved by ``state_dict``.
+    Agents (one level below :class:`NetAgent` or :class:`QAgent`, never deeper) add
+    their networks in ``__init__`` and write ``update`` with ``dim=-1`` reductions, so
+    the same code trains one seed on ``(B, ...)`` batches or a stack of ``stack_size``
+    seeds on ``(S, B, ...)``. Every ``nn.Module`` and optimizer attribute is saved by
+    ``state_dict``. Acting is greedy on the main net's outputs.
     """
 
     Config = AgentConfig
     uses_target = True
 
     def __init__(self, config: AgentConfig, obs_dim: int, num_actions: int,
-                 num_seeds: int | None = None) -> None:
+                 stack_size: int | None = None) -> None:
         self.config = config
         self.obs_dim = int(obs_dim)
         self.num_actions = int(num_actions)
-        self.num_seeds = num_seeds
+        self.stack_size = stack_size
         self.device = torch.device(config.device)
         self.q = self._mlp(self.num_actions, config.hidden)
         self.q_opt = adam(self.q.parameters(), config.lr)
@@ -165,25 +164,25 @@ class QAgent:
         self.updates_done = 0
 
     def _mlp(self, out_dim: int, hidden, in_dim: int | None = None) -> nn.Module:
-        """An MLP on observations (or ``in_dim`` inputs), stacked when batched, on the device."""
-        net = mlp(self.obs_dim if in_dim is None else in_dim, out_dim, hidden, self.num_seeds)
+        """An MLP on observations (or ``in_dim`` inputs) on the device, stacked if ``stack_size``."""
+        net = mlp(self.obs_dim if in_dim is None else in_dim, out_dim, hidden, self.stack_size)
         return net.to(self.device)
 
     def _obs(self, obs: Tensor | np.ndarray) -> Tensor:
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        if self.num_seeds is None:
+        if self.stack_size is None:
             return x.reshape(x.shape[0], -1)
-        return x.reshape(self.num_seeds, x.shape[1], -1)  # (S, N, ...) -> (S, N, obs_dim)
+        return x.reshape(self.stack_size, x.shape[1], -1)  # (S, N, ...) -> (S, N, obs_dim)
 
     @torch.no_grad()
-    def q_values(self, obs: Tensor | np.ndarray) -> Tensor:
-        """Q_theta(s, .) for a batch of observations: (N, A), or (S, N, A) when batched."""
+    def _outputs(self, obs: Tensor | np.ndarray) -> Tensor:
+        """The main net on a batch of observations: (N, A), or (S, N, A) when stacked."""
         return self.q(self._obs(obs))
 
     @torch.no_grad()
     def act(self, obs: Tensor | np.ndarray) -> Tensor:
-        """Greedy actions argmax_a Q_theta(s, a): (N,) int64, or (S, N) when batched."""
-        return self.q_values(obs).argmax(dim=-1)
+        """Greedy actions, the argmax of the main net: (N,) int64, or (S, N) when stacked."""
+        return self._outputs(obs).argmax(dim=-1)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: Tensor) -> None:
         optimizer.zero_grad(set_to_none=True)
@@ -217,7 +216,7 @@ class QAgent:
         parts = self._parts()
         expected = set(parts) | {"updates_done"}
         if set(state) != expected:
-            raise OffbenchError(
+            raise DamagedDataError(
                 f"checkpoint holds {sorted(set(state) - {'updates_done'})}, but "
                 f"{type(self).__name__} has {sorted(parts)}: it was written by another agent"
             )
@@ -226,8 +225,17 @@ class QAgent:
                 part.load_state_dict(state[k])
         except (RuntimeError, ValueError, KeyError) as exc:
             first = str(exc).strip().splitlines()[0]
-            raise OffbenchError(
+            raise DamagedDataError(
                 f"checkpoint does not fit {type(self).__name__} ({first}): "
                 "it was written with another network size or agent"
             ) from None
         self.updates_done = int(state["updates_done"])
+
+
+class QAgent(NetAgent):
+    """A :class:`NetAgent` whose main net is a Q-function: it has ``q_values``."""
+
+    @torch.no_grad()
+    def q_values(self, obs: Tensor | np.ndarray) -> Tensor:
+        """Q_theta(s, .) for a batch of observations: (N, A), or (S, N, A) when stacked."""
+        return self._outputs(obs)

@@ -6,38 +6,103 @@ Kept free of torch so ``offbench --help`` stays fast.
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from offbench.errors import OffbenchError, did_you_mean
+from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
 
 
-def option(default: Any, help: str, choices: tuple[str, ...] | None = None) -> Any:
-    """A config field with the help text ``offbench eval --list-options`` shows."""
-    return field(default=default, metadata={"help": help, "choices": choices})
+def option(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
+           lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           hi_open: bool = False, max_len: int | None = None,
+           check: Callable[[str, Any], None] | None = None) -> Any:
+    """A config field with its help text (``offbench eval --list-options``) and its bounds.
+
+    ``lo``/``hi`` bound a number, or each entry of a tuple of ints (``max_len`` bounds
+    its length); ``lo_open``/``hi_open`` exclude the bound itself. ``check(name, value)``
+    raises for anything a range cannot say (a device that must exist).
+    """
+    meta = {"help": help, "choices": choices, "lo": lo, "hi": hi, "lo_open": lo_open,
+            "hi_open": hi_open, "max_len": max_len, "check": check}
+    return field(default=default, metadata=meta)
+
+
+def check_device(name: str, value: str) -> None:
+    """A torch device this machine has: cpu always, cuda[:N] and mps only when present."""
+    if value == "cpu":
+        return  # the default needs no torch import (``offbench --help`` stays fast)
+    import torch
+
+    try:
+        dev = torch.device(value)
+    except (RuntimeError, ValueError, TypeError):
+        raise InvalidInputError(
+            f"{name}={value}: not a torch device; use cpu, cuda, cuda:N or mps"
+        ) from None
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise InvalidInputError(
+                f"{name}={value}: this torch build has no CUDA or no GPU is visible; use "
+                f"{name}=cpu"
+            )
+        if dev.index is not None and dev.index >= count:
+            raise InvalidInputError(
+                f"{name}={value}: only {count} CUDA device(s) here (cuda:0 to cuda:{count - 1})"
+            )
+    elif dev.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise InvalidInputError(f"{name}={value}: MPS is not available here; use {name}=cpu")
+    elif dev.type != "cpu":
+        raise InvalidInputError(f"{name}={value}: unsupported device; use cpu, cuda[:N] or mps")
+
+
+# Sizes that fit in memory by a wide margin; anything larger is a typo, refused up front.
+MAX_WIDTH = 16_384
+MAX_LAYERS = 16
+MAX_BATCH = 65_536
+MAX_SEED = 2**32 - 1
 
 
 @dataclass
 class AgentConfig:
-    """Options every agent shares; one vocabulary across algorithms, CLI and run files."""
+    """Options every agent shares; one vocabulary across algorithms, CLI and run files.
 
-    seed: int = option(0, "seed for network init, batch sampling and evaluation envs")
-    batch_size: int = option(256, "transitions per update (IQL/CQL papers: 256)")
-    gamma: float = option(0.99, "discount factor (DQN, Mnih et al. 2015: 0.99)")
-    lr: float = option(3e-4, "Adam learning rate for every network (IQL/CQL papers: 3e-4)")
-    hidden: tuple[int, ...] = option((256, 256), "MLP hidden widths, e.g. 256,256 (IQL: 2x256)")
-    num_updates: int = option(5000, "gradient updates to run (what --steps sets)")
-    eval_every: int = option(1000, "evaluate (and checkpoint) every this many updates")
-    eval_episodes: int = option(10, "greedy episodes per evaluation, run as one vector env")
-    log_every: int = option(100, "average metrics over this many updates per metrics.jsonl line")
-    device: str = option("cpu", "torch device: cpu, cuda, cuda:1, mps")
-    threads: int = option(1, "torch CPU threads (1: two threads collapse on a busy shared core)")
+    Every field is checked against its declared bounds on construction, so a bad value
+    fails with one line before any work starts.
+    """
+
+    seed: int = option(0, "seed for network init, batch sampling and evaluation envs",
+                       lo=0, hi=MAX_SEED)
+    batch_size: int = option(256, "transitions per update (IQL/CQL papers: 256)",
+                             lo=1, hi=MAX_BATCH)
+    gamma: float = option(0.99, "discount factor (DQN, Mnih et al. 2015: 0.99)", lo=0.0, hi=1.0)
+    lr: float = option(3e-4, "Adam learning rate for every network (IQL/CQL papers: 3e-4)",
+                       lo=0.0)
+    hidden: tuple[int, ...] = option((256, 256), "MLP hidden widths, e.g. 256,256 (IQL: 2x256)",
+                                     lo=1, hi=MAX_WIDTH, max_len=MAX_LAYERS)
+    num_updates: int = option(5000, "gradient updates to run (what --steps sets)", lo=1)
+    eval_every: int = option(1000, "evaluate (and checkpoint) every this many updates", lo=1)
+    eval_episodes: int = option(10, "greedy episodes per evaluation, run as one vector env",
+                                lo=1)
+    log_every: int = option(100, "average metrics over this many updates per metrics.jsonl line",
+                            lo=1)
+    device: str = option("cpu", "torch device: cpu, cuda, cuda:1, mps", check=check_device)
+    threads: int = option(1, "torch CPU threads (1: two threads collapse on a busy shared core)",
+                          lo=1, hi=1024)
     target_update: str = option(
         "polyak", "target network update: polyak (every update) or hard (copy)", ("polyak", "hard")
     )
-    tau_polyak: float = option(0.005, "Polyak rate for target_update=polyak (TD3/SAC: 0.005)")
-    target_every: int = option(1000, "updates between copies for target_update=hard")
+    tau_polyak: float = option(0.005, "Polyak rate for target_update=polyak (TD3/SAC: 0.005)",
+                               lo=0.0, hi=1.0, lo_open=True)
+    target_every: int = option(1000, "updates between copies for target_update=hard", lo=1)
     huber: bool = option(False, "Huber (smooth L1) TD loss instead of squared error")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def config_class(agent_cls: type) -> type:
@@ -49,19 +114,121 @@ def config_class(agent_cls: type) -> type:
 
 
 def config_options(cfg_cls: type) -> list[dict[str, Any]]:
-    """Each field's name, default, help and choices, in declaration order."""
+    """Each field's name, default, help, choices and bounds (text or None), in order."""
     out = []
     for f in dataclasses.fields(cfg_cls):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        out.append(
-            {
-                "name": f.name,
-                "default": default,
-                "help": f.metadata.get("help", ""),
-                "choices": f.metadata.get("choices"),
-            }
-        )
+        default = _default(f)
+        out.append({"name": f.name, "default": default, "help": f.metadata.get("help", ""),
+                    "choices": f.metadata.get("choices"), "bounds": _bounds_text(f, default)})
     return out
+
+
+def _bounds_text(f: dataclasses.Field, default: Any) -> str | None:
+    meta = f.metadata
+    if meta.get("lo") is None and meta.get("hi") is None:
+        return None
+    if isinstance(default, tuple):
+        most = f" (at most {meta['max_len']})" if meta.get("max_len") is not None else ""
+        return f"each {_requirement(meta, integer=True)}{most}"
+    return _requirement(meta, integer=isinstance(default, int) and not isinstance(default, bool))
+
+
+# Fields the CLI sets through flags of their own: errors name the flag the user typed.
+_FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
+          "eval_episodes": "--eval-episodes"}
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
+def _requirement(meta: Any, integer: bool) -> str:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if integer:
+        if lo == 1 and hi is None:
+            return "a positive integer"
+        if hi is None:
+            return "an integer" if lo is None else f"an integer >= {_num(lo)}"
+        return f"an integer from {_num(lo)} to {_num(hi)}"
+    if lo is not None and hi is not None:
+        left, right = "(" if meta.get("lo_open") else "[", ")" if meta.get("hi_open") else "]"
+        return f"a number in {left}{_num(lo)}, {_num(hi)}{right}"
+    if lo is not None:
+        return f"a finite number {'>' if meta.get('lo_open') else '>='} {_num(lo)}"
+    if hi is not None:
+        return f"a finite number {'<' if meta.get('hi_open') else '<='} {_num(hi)}"
+    return "a finite number"
+
+
+def _in_range(x: float, meta: Any) -> bool:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (x < lo or (meta.get("lo_open") and x == lo)):
+        return False
+    return hi is None or not (x > hi or (meta.get("hi_open") and x == hi))
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def _checked(f: dataclasses.Field, value: Any) -> Any:
+    """``value`` of field ``f`` in its canonical type, or one line saying what is wrong."""
+    meta, default = f.metadata, _default(f)
+    shown = _FLAGS.get(f.name, f.name)
+
+    def bad(requirement: str) -> InvalidInputError:
+        return InvalidInputError(f"{shown} must be {requirement}, got {value!r}")
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise bad("true or false")
+    elif isinstance(default, int):
+        if not _is_int(value) or not _in_range(value, meta):
+            raise bad(_requirement(meta, integer=True))
+        value = int(value)
+    elif isinstance(default, float):
+        ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+        if not ok or not math.isfinite(value) or not _in_range(value, meta):
+            raise bad(_requirement(meta, integer=False))
+        value = float(value)
+    elif isinstance(default, tuple):
+        limit = meta.get("max_len")
+        ok = isinstance(value, list | tuple) and (limit is None or len(value) <= limit)
+        if not ok or not all(_is_int(x) and _in_range(x, meta) for x in value):
+            each = _requirement(meta, integer=True).replace("integer", "integers", 1)
+            each = each.removeprefix("an ").removeprefix("a ")
+            most = f" (at most {limit})" if limit is not None else ""
+            raise bad(f"comma-separated {each}{most}")
+        value = tuple(int(x) for x in value)
+    elif isinstance(default, str) and not isinstance(value, str):
+        raise bad("a string")
+    choices = meta.get("choices")
+    if choices and value not in choices:
+        raise InvalidInputError(f"{f.name}={value!r}: choose one of {', '.join(choices)}")
+    if meta.get("check"):
+        meta["check"](f.name, value)
+    return value
+
+
+def validate(config: Any) -> None:
+    """Check every field of a config dataclass against its declared type and bounds.
+
+    Values are normalized in place (a list of widths becomes a tuple, an integral float
+    field an exact float), so a config read back from JSON equals the one written.
+    """
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        checked = _checked(f, value)
+        if checked is not value:
+            object.__setattr__(config, f.name, checked)
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
 
 
 def _parse(name: str, text: str, default: Any) -> Any:
@@ -85,36 +252,30 @@ def _parse(name: str, text: str, default: Any) -> Any:
             like = "comma-separated integers like " + ",".join(map(str, default))
         else:
             like = f"a {type(default).__name__} like {default!r}"
-        raise OffbenchError(f"--set {name}={text}: expected {like}") from None
+        raise InvalidInputError(f"--set {name}={text}: expected {like}") from None
     return text
 
 
 def make_config(agent_cls: type, overrides: dict[str, Any] | None = None) -> Any:
     """Build the agent's config from defaults plus overrides (strings are parsed).
 
-    Unknown keys, unparsable values, choices and non-positive budgets are user errors.
+    Unknown keys, unparsable values and values out of their declared bounds are user
+    errors, raised before any work starts.
     """
     cfg_cls = config_class(agent_cls)
     opts = {o["name"]: o for o in config_options(cfg_cls)}
     kwargs = {}
     for key, value in (overrides or {}).items():
         if key not in opts:
-            raise OffbenchError(
+            raise InvalidInputError(
                 f"unknown option '{key}' for {agent_cls.__name__}.{did_you_mean(key, opts)} "
                 "See `offbench eval --algo NAME --list-options`."
             )
-        o = opts[key]
-        if isinstance(value, str) and not isinstance(o["default"], str):
-            value = _parse(key, value, o["default"])
-        if o["choices"] and value not in o["choices"]:
-            raise OffbenchError(f"{key}={value!r}: choose one of {', '.join(o['choices'])}")
+        default = opts[key]["default"]
+        if isinstance(value, str) and not isinstance(default, str):
+            value = _parse(key, value, default)
         kwargs[key] = value
     config = cfg_cls(**kwargs)
-    for key in ("num_updates", "batch_size", "eval_every", "eval_episodes", "log_every"):
-        if key in opts and getattr(config, key) <= 0:
-            flag = {
-                "num_updates": "--steps", "eval_every": "--eval-every",
-                "eval_episodes": "--eval-episodes",
-            }.get(key, key)
-            raise OffbenchError(f"{flag} must be a positive integer, got {getattr(config, key)}")
+    if not isinstance(config, AgentConfig):
+        validate(config)  # a third-party config: its declared types, and bounds if any
     return config

@@ -26,14 +26,15 @@ def cql_penalty(q_all: Tensor, actions: Tensor) -> Tensor:
 
 @dataclass
 class CQLConfig(AgentConfig):
-    cql_alpha: float = option(1.0, "weight of the CQL(H) penalty (Kumar et al. 2020, Atari: 1.0)")
+    cql_alpha: float = option(1.0, "weight of the CQL(H) penalty (Kumar et al. 2020, Atari: 1.0)",
+                              lo=0.0)
 
 
 class CQL(QAgent):
     """DQN's TD loss plus the CQL(H) regularizer."""
 
     Config = CQLConfig
-    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
+    stackable = True  # dim=-1 reductions only: stacked seeds train as one model
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         with torch.no_grad():

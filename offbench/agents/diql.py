@@ -32,8 +32,12 @@ from offbench.agents.base import (
     pick,
     td_loss,
 )
+from offbench.agents.config import MAX_LAYERS, MAX_WIDTH
 from offbench.agents.nets import adam
 from offbench.agents.rnd import RND, state_action_input
+
+# Pre-training steps beyond this are a typo (the paper uses about a thousand).
+MAX_PRETRAIN = 10_000_000
 
 
 def diql_target(
@@ -58,13 +62,16 @@ def minmax_normalize(x: Tensor) -> Tensor:
 
 @dataclass
 class DIQLConfig(AgentConfig):
-    expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)")
-    rnd_updates: int = option(1000, "RND predictor pre-training steps on the dataset's (s, a)")
+    expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)",
+                              lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    rnd_updates: int = option(1000, "RND predictor pre-training steps on the dataset's (s, a)",
+                              lo=0, hi=MAX_PRETRAIN)
     rnd_hidden: tuple[int, ...] = option(
-        (128, 128), "RND networks' hidden widths (smaller than Q's: it only ranks distances)"
+        (128, 128), "RND networks' hidden widths (smaller than Q's: it only ranks distances)",
+        lo=1, hi=MAX_WIDTH, max_len=MAX_LAYERS,
     )
-    rnd_out: int = option(32, "RND embedding size")
-    rnd_lr: float = option(1e-3, "Adam learning rate of the RND predictor")
+    rnd_out: int = option(32, "RND embedding size", lo=1, hi=MAX_WIDTH)
+    rnd_lr: float = option(1e-3, "Adam learning rate of the RND predictor", lo=0.0)
     alpha_norm: str = option(
         "batch",
         "alpha scaling: batch min-max (the paper), or the min/max distance over the dataset's "
@@ -79,17 +86,17 @@ class DIQL(QAgent):
     """IQL's V, a target that trusts Q_hat's max action as far as RND says it is in-data."""
 
     Config = DIQLConfig
-    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
+    stackable = True  # dim=-1 reductions only: stacked seeds train as one model
 
     def __init__(self, config: DIQLConfig, obs_dim: int, num_actions: int,
-                 num_seeds: int | None = None) -> None:
-        super().__init__(config, obs_dim, num_actions, num_seeds)
+                 stack_size: int | None = None) -> None:
+        super().__init__(config, obs_dim, num_actions, stack_size)
         self.v = self._mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr)
         self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out,
-                       num_seeds)
+                       stack_size)
         self.rnd.to(self.device)
-        per_seed = () if num_seeds is None else (num_seeds,)
+        per_seed = () if stack_size is None else (stack_size,)
         self.rnd.register_buffer("alpha_lo", torch.zeros(per_seed, device=self.device))
         self.rnd.register_buffer("alpha_hi", torch.ones(per_seed, device=self.device))
         self.rnd_opt = adam(self.rnd.predictor.parameters(), config.rnd_lr)
@@ -119,7 +126,7 @@ class DIQL(QAgent):
 
     def _seeded(self, x: Tensor) -> Tensor:
         """The same dataset rows for every seed of a stacked agent: (N, d) -> (S, N, d)."""
-        return x if self.num_seeds is None else x.expand(self.num_seeds, *x.shape)
+        return x if self.stack_size is None else x.expand(self.stack_size, *x.shape)
 
     def alpha(self, next_obs: Tensor, a_max: Tensor) -> tuple[Tensor, Tensor]:
         """(alpha in [0, 1], raw RND distance) of (s', a_max)."""

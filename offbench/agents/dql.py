@@ -24,7 +24,7 @@ class DQL(QAgent):
     """Offline DQN with a target network."""
 
     Config = AgentConfig
-    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
+    stackable = True  # dim=-1 reductions only: stacked seeds train as one model
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         with torch.no_grad():

@@ -39,23 +39,26 @@ def iql_target(r: Tensor, d: Tensor, gamma: float, v_next: Tensor) -> Tensor:
 
 @dataclass
 class IQLConfig(AgentConfig):
-    expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)")
+    expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)",
+                              lo=0.0, hi=1.0, lo_open=True, hi_open=True)
     policy: str = option(
         "greedy", "act greedily on Q, or with an advantage-weighted policy head", ("greedy", "awr")
     )
-    awr_beta: float = option(3.0, "inverse temperature beta of AWR weights (IQL paper: 3.0)")
-    awr_clip: float = option(100.0, "upper clip of the AWR weights (IQL code: 100)")
+    awr_beta: float = option(3.0, "inverse temperature beta of AWR weights (IQL paper: 3.0)",
+                             lo=0.0)
+    awr_clip: float = option(100.0, "upper clip of the AWR weights (IQL code: 100)", lo=0.0,
+                             lo_open=True)
 
 
 class IQL(QAgent):
     """Expectile V, Q backed up from V; optional AWR policy extraction."""
 
     Config = IQLConfig
-    batchable = True  # dim=-1 reductions only: stacked seeds train as one model
+    stackable = True  # dim=-1 reductions only: stacked seeds train as one model
 
     def __init__(self, config: IQLConfig, obs_dim: int, num_actions: int,
-                 num_seeds: int | None = None) -> None:
-        super().__init__(config, obs_dim, num_actions, num_seeds)
+                 stack_size: int | None = None) -> None:
+        super().__init__(config, obs_dim, num_actions, stack_size)
         self.v = self._mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr)
         if config.policy == "awr":

@@ -1,7 +1,7 @@
 """Networks and target-network updates shared by every agent.
 
-Every network can be built for one seed (``seeds=None``: plain ``nn.Linear`` layers on
-``(B, in)`` inputs) or for ``S`` independent seeds at once (``seeds=S``: stacked
+Every network can be built for one seed (``stack_size=None``: plain ``nn.Linear`` layers
+on ``(B, in)`` inputs) or for a stack of ``S`` independent seeds (``stack_size=S``: stacked
 ``(S, out, in)`` weights on ``(S, B, in)`` inputs, one ``baddbmm`` per layer). Slice ``i``
 of a stacked layer has exactly the shape and meaning of the one-seed layer, so agent
 code written with ``dim=-1`` reductions runs unchanged on both.
@@ -20,10 +20,10 @@ from torch.optim import optimizer as _torch_optimizer
 class StackedLinear(nn.Module):
     """S independent ``nn.Linear`` layers applied as one batched matmul."""
 
-    def __init__(self, seeds: int, in_dim: int, out_dim: int) -> None:
+    def __init__(self, stack_size: int, in_dim: int, out_dim: int) -> None:
         super().__init__()
-        self.weight = nn.Parameter(torch.empty(seeds, out_dim, in_dim))
-        self.bias = nn.Parameter(torch.empty(seeds, out_dim))
+        self.weight = nn.Parameter(torch.empty(stack_size, out_dim, in_dim))
+        self.bias = nn.Parameter(torch.empty(stack_size, out_dim))
         bound = 1.0 / math.sqrt(in_dim) if in_dim > 0 else 0.0
         # nn.Linear's default init per slice (callers that need seed-exact init load it).
         nn.init.uniform_(self.weight, -bound, bound)
@@ -57,13 +57,13 @@ class MLP(nn.Sequential):
 
 
 def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256),
-        seeds: int | None = None) -> MLP:
+        stack_size: int | None = None) -> MLP:
     """A ReLU MLP; ``hidden=()`` gives a single linear layer (the hand-computed tests use it).
 
-    With ``seeds=S`` it is S independent MLPs evaluated together on ``(S, B, in)``.
+    With ``stack_size=S`` it is S independent MLPs evaluated together on ``(S, B, in)``.
     """
     def linear(i: int, o: int) -> nn.Module:
-        return nn.Linear(i, o) if seeds is None else StackedLinear(seeds, i, o)
+        return nn.Linear(i, o) if stack_size is None else StackedLinear(stack_size, i, o)
 
     layers: list[nn.Module] = []
     last = in_dim

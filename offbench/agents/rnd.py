@@ -31,11 +31,11 @@ class RND(nn.Module):
     """Fixed random target f', trained predictor f, and an input normalizer (buffers)."""
 
     def __init__(self, in_dim: int, hidden: Sequence[int] = (256, 256), out_dim: int = 32,
-                 seeds: int | None = None) -> None:
+                 stack_size: int | None = None) -> None:
         super().__init__()
-        self.target = mlp(in_dim, out_dim, hidden, seeds)
+        self.target = mlp(in_dim, out_dim, hidden, stack_size)
         self.target.requires_grad_(False)
-        self.predictor = mlp(in_dim, out_dim, hidden, seeds)
+        self.predictor = mlp(in_dim, out_dim, hidden, stack_size)
         self.register_buffer("mean", torch.zeros(in_dim))
         self.register_buffer("std", torch.ones(in_dim))
 

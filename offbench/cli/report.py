@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from offbench.cli import app
-from offbench.cli._common import console, fail, print_json
+from offbench.cli._common import console, print_json
 from offbench.report import GRID_DATASET
 
 leaderboard_app = typer.Typer(
@@ -16,6 +16,7 @@ leaderboard_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(leaderboard_app, name="leaderboard")
+
 
 def _split(values: list[str] | None) -> list[str]:
     """`--algo a,b --algo c` -> [a, b, c] (order kept, duplicates dropped)."""
@@ -57,7 +58,8 @@ def build_cmd(
         "summary is always rebuilt.")] = None,
     window: Annotated[int, typer.Option("--window", help="Moving-average window over "
                                         "evaluations for the curves.")] = 5,
-    reps: Annotated[int, typer.Option("--reps", help="Bootstrap resamples for CIs.")] = 2000,
+    reps: Annotated[int, typer.Option("--reps", help="Bootstrap resamples for CIs "
+                                      "(100 to 100000).")] = 2000,
     no_curves: Annotated[bool, typer.Option("--no-curves", help="Skip the PNG figures.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
 ) -> None:
@@ -68,8 +70,6 @@ def build_cmd(
     """
     from offbench.report.leaderboard import build_leaderboards
 
-    if reps < 100:
-        fail(f"--reps must be at least 100 bootstrap resamples, got {reps}")
     result = build_leaderboards(runs, out, datasets=dataset, window=window, reps=reps,
                                 curves=not no_curves)
     if json_out:
@@ -121,6 +121,11 @@ def compare_cmd(
     if markdown:
         typer.echo(render_markdown(doc), nl=False)
         return
+    _print_compare(doc)
+
+
+def _print_compare(doc: dict) -> None:
+    """The comparison as rich tables: per dataset, pairwise, then across datasets."""
     for d in doc["datasets"]:
         table = Table(title=f"{d['dataset_id']}: final {d['score']}")
         for col in ("algorithm", "seeds", "mean ± std", "IQM [95% CI]"):

@@ -14,9 +14,9 @@ from itertools import combinations
 from pathlib import Path
 from typing import Any
 
-from offbench.errors import OffbenchError, did_you_mean
+from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 from offbench.report import stats
-from offbench.report.runs_index import Run, RunIndex, scan_runs
+from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
 
 
 def _r(x: float | None) -> float | None:
@@ -25,13 +25,77 @@ def _r(x: float | None) -> float | None:
 
 def select(index: RunIndex, dataset_id: str, algo: str) -> list[Run]:
     """Runs of ``algo`` (its registered name, or its folder name) on ``dataset_id``."""
-    folder = algo.replace(":", ".").replace("/", "_")
+    folder = algo_folder(algo)
     return sorted((r for r in index.runs if r.dataset_id == dataset_id
                    and (r.algo == algo or r.path.parent.name == folder)), key=lambda r: r.seed)
 
 
 def _score(run: Run, kind: str) -> float:
     return run.final_normalized if kind == "normalized" else run.final_return
+
+
+def _datasets(index: RunIndex, runs_dir, algos: list[str], datasets: list[str] | None
+              ) -> list[str]:
+    """The datasets to compare on, or one line saying why there is nothing to compare."""
+    known = sorted({r.algo for r in index.runs})
+    if not any(select(index, d, a) for d in index.datasets() for a in algos):
+        raise UnknownIdError(
+            f"no complete runs of {', '.join(algos)} under {runs_dir}."
+            f"{did_you_mean(algos[0], known)} Known: {', '.join(known) or 'none'}; "
+            "pass --run-missing to train them"
+        )
+    if datasets is None:
+        return [d for d in index.datasets() if any(select(index, d, a) for a in algos)]
+    unknown = [d for d in datasets if d not in index.datasets()]
+    if unknown and not any(select(index, d, a) for d in datasets for a in algos):
+        raise UnknownIdError(
+            f"no runs on dataset {unknown[0]} under {runs_dir}."
+            f"{did_you_mean(unknown[0], index.datasets())} Pass --run-missing to train them"
+        )
+    return datasets
+
+
+def _row(algo: str, rs: list[Run], kind: str, reps: int, seed: int) -> dict[str, Any]:
+    if not rs:
+        return {"algo": algo, "n_seeds": 0}
+    scores = [_score(r, kind) for r in rs]
+    m, s = stats.mean_std(scores)
+    lo, hi = stats.stratified_bootstrap_ci(scores, stats.iqm, reps=reps, seed=seed)
+    return {"algo": algo, "n_seeds": len(rs), "seeds": [r.seed for r in rs],
+            "mean": _r(m), "std": _r(s), "iqm": _r(stats.iqm(scores)),
+            "iqm_ci": [_r(lo), _r(hi)], "per_seed": [_r(v) for v in scores],
+            "num_updates": sorted({r.num_updates for r in rs})}
+
+
+def _pairs(groups: dict[str, list[Run]], algos: list[str], kind: str, reps: int,
+           seed: int) -> list[dict[str, Any]]:
+    pairs = []
+    for a, b in combinations(algos, 2):
+        if not groups[a] or not groups[b]:
+            continue
+        xa = [_score(r, kind) for r in groups[a]]
+        xb = [_score(r, kind) for r in groups[b]]
+        lo, hi = stats.difference_ci(xa, xb, reps=reps, seed=seed)
+        pairs.append({"a": a, "b": b, "p_a_beats_b": _r(stats.probability_of_improvement(xa, xb)),
+                      "diff_mean": _r(sum(xa) / len(xa) - sum(xb) / len(xb)),
+                      "diff_ci": [_r(lo), _r(hi)]})
+    return pairs
+
+
+def _dataset_section(index: RunIndex, did: str, algos: list[str], reps: int,
+                     seed: int) -> dict[str, Any]:
+    groups = {a: select(index, did, a) for a in algos}
+    present = [r for rs in groups.values() for r in rs]
+    kind = "normalized" if present and all(
+        r.final_normalized is not None for r in present) else "return"
+    folders = {algo_folder(a) for a in algos}
+    return {
+        "dataset_id": did, "score": kind,
+        "rows": [_row(a, rs, kind, reps, seed) for a, rs in groups.items()],
+        "pairs": _pairs(groups, algos, kind, reps, seed),
+        "excluded": [e.as_dict() for e in index.excluded_for(did)
+                     if e.algo in algos or e.path.split("/")[1] in folders],
+    }
 
 
 def compare(
@@ -46,59 +110,12 @@ def compare(
 ) -> dict[str, Any]:
     """The comparison as a JSON-able dict (see the module docstring)."""
     if len(algos) < 2:
-        raise OffbenchError("compare needs at least two algorithms: --algos A,B[,C...]")
+        raise InvalidInputError("compare needs at least two algorithms: --algos A,B[,C...]")
+    stats.check_reps(reps)
     index = scan_runs(runs_dir, expected_sha=expected_sha, lookup=lookup)
-    known = sorted({r.algo for r in index.runs})
     missing = [a for a in algos if not any(select(index, d, a) for d in index.datasets())]
-    if len(missing) == len(algos):
-        raise OffbenchError(
-            f"no complete runs of {', '.join(algos)} under {runs_dir}."
-            f"{did_you_mean(algos[0], known)} Known: {', '.join(known) or 'none'}; "
-            "pass --run-missing to train them"
-        )
-    if datasets is None:
-        datasets = [d for d in index.datasets() if any(select(index, d, a) for a in algos)]
-    else:
-        unknown = [d for d in datasets if d not in index.datasets()]
-        if unknown and not any(select(index, d, a) for d in datasets for a in algos):
-            raise OffbenchError(
-                f"no runs on dataset {unknown[0]} under {runs_dir}."
-                f"{did_you_mean(unknown[0], index.datasets())} Pass --run-missing to train them"
-            )
-    per_dataset = []
-    for did in datasets:
-        groups = {a: select(index, did, a) for a in algos}
-        present = [r for rs in groups.values() for r in rs]
-        kind = "normalized" if present and all(
-            r.final_normalized is not None for r in present) else "return"
-        rows = []
-        for algo, rs in groups.items():
-            if not rs:
-                rows.append({"algo": algo, "n_seeds": 0})
-                continue
-            scores = [_score(r, kind) for r in rs]
-            m, s = stats.mean_std(scores)
-            lo, hi = stats.stratified_bootstrap_ci(scores, stats.iqm, reps=reps, seed=seed)
-            rows.append({"algo": algo, "n_seeds": len(rs), "seeds": [r.seed for r in rs],
-                         "mean": _r(m), "std": _r(s), "iqm": _r(stats.iqm(scores)),
-                         "iqm_ci": [_r(lo), _r(hi)], "per_seed": [_r(v) for v in scores],
-                         "num_updates": sorted({r.num_updates for r in rs})})
-        pairs = []
-        for a, b in combinations(algos, 2):
-            if not groups[a] or not groups[b]:
-                continue
-            xa = [_score(r, kind) for r in groups[a]]
-            xb = [_score(r, kind) for r in groups[b]]
-            lo, hi = stats.difference_ci(xa, xb, reps=reps, seed=seed)
-            pairs.append({"a": a, "b": b, "p_a_beats_b": _r(stats.probability_of_improvement(xa, xb)),
-                          "diff_mean": _r(sum(xa) / len(xa) - sum(xb) / len(xb)),
-                          "diff_ci": [_r(lo), _r(hi)]})
-        per_dataset.append({
-            "dataset_id": did, "score": kind, "rows": rows, "pairs": pairs,
-            "excluded": [e.as_dict() for e in index.excluded_for(did)
-                         if any(e.algo == a or e.path.split("/")[1] ==
-                                a.replace(":", ".").replace("/", "_") for a in algos)],
-        })
+    per_dataset = [_dataset_section(index, did, algos, reps, seed)
+                   for did in _datasets(index, runs_dir, algos, datasets)]
     overall = []
     for a, b in combinations(algos, 2):
         ps = [p["p_a_beats_b"] for d in per_dataset if d["score"] == "normalized"
@@ -121,10 +138,10 @@ def run_missing(
 ) -> None:
     """Train the algorithm x dataset x seed runs not yet under ``runs_dir`` (reusing the rest)."""
     from offbench.data import catalog_entries, load_dataset
-    from offbench.report.training import ensure_runs, options_for
+    from offbench.train import ensure_runs, options_for
 
     if not datasets:
-        raise OffbenchError("--run-missing needs at least one --dataset to train on")
+        raise InvalidInputError("--run-missing needs at least one --dataset to train on")
     per_algo = options_for(algos, overrides)
     for did in datasets:
         dataset = load_dataset(did, download=did in catalog_entries())

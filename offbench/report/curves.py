@@ -17,20 +17,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from offbench.agents.registry import display_label, display_order  # noqa: E402
 from offbench.report import stats  # noqa: E402
 from offbench.report.runs_index import Run, RunIndex  # noqa: E402
 
 # A fixed palette in a fixed order keeps each algorithm's colour the same in every figure.
 COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
           "#7f7f7f", "#bcbd22", "#17becf"]
-BUILTIN_ORDER = ["dql", "cql", "iql", "diql", "bc"]
 # PNG metadata Matplotlib would stamp (its version) is dropped, so rebuilds are byte-identical.
 PNG_METADATA = {"Software": None}
-
-
-def ordered(algos: list[str]) -> list[str]:
-    """Built-in algorithms in the paper's order, then the others alphabetically."""
-    return [a for a in BUILTIN_ORDER if a in algos] + sorted(set(algos) - set(BUILTIN_ORDER))
 
 
 def seed_curves(runs: list[Run], key: str, window: int) -> tuple[np.ndarray, np.ndarray]:
@@ -55,7 +50,7 @@ def mean_band(values: np.ndarray, reps: int, seed: int) -> tuple[np.ndarray, ...
 def plot_dataset(index: RunIndex, dataset_id: str, window: int = 5, reps: int = 1000,
                  seed: int = 0) -> bytes:
     """PNG bytes of one dataset's learning curves: return (and normalized score) vs updates."""
-    algos = ordered(index.algos(dataset_id))
+    algos = display_order(index.algos(dataset_id))  # the specs' order
     runs = {a: index.select(dataset_id, a) for a in algos}
     with_norm = bool(algos) and all(
         e.get("normalized") is not None for rs in runs.values() for r in rs for e in r.evals)
@@ -72,7 +67,7 @@ def plot_dataset(index: RunIndex, dataset_id: str, window: int = 5, reps: int = 
                 continue
             mid, lo, hi = mean_band(values, reps, seed)
             color = COLORS[i % len(COLORS)]
-            ax.plot(updates, mid, color=color, lw=1.8, label=f"{algo} (n={len(rs)})")
+            ax.plot(updates, mid, color=color, lw=1.8, label=f"{display_label(algo)} (n={len(rs)})")
             ax.fill_between(updates, lo, hi, color=color, alpha=0.2, lw=0)
         ax.set_xlabel("gradient updates")
         ax.set_ylabel(f"{label} (moving avg, window {window})")

@@ -1,14 +1,17 @@
 """Leaderboard tables from run directories: per dataset Markdown, CSV, JSON and a curve PNG.
 
-Files, for a dataset id ``ns/name-vN`` (slug ``ns__name-vN``, the runs' folder name):
+Files, for a dataset id ``ns/name-vN`` (stem ``ns__name-vN``, the runs' folder name):
 
-    <out>/<slug>.md  .csv  .json  .png     one dataset's table, data and learning curves
+    <out>/<stem>.md  .csv  .json  .png     one dataset's table, data and learning curves
     <out>/README.md                         summary across datasets + aggregate IQM
+
+The stem is the whole folder name, dots included: ``lab/cp-1.5m-v0`` and
+``lab/cp-1.9m-v0`` get ``lab__cp-1.5m-v0.md`` and ``lab__cp-1.9m-v0.md``.
 
 Every number is a function of the run files alone (no timestamps, sorted keys, fixed
 float formats, a seeded bootstrap, PNGs without a Software tag), so rebuilding from the
-same runs gives byte-identical files. Files are written to a temp name and renamed, all
-under one lock (``<out>/.lock``): two ``eval`` runs finishing at once serialize their
+same runs gives byte-identical files. Files are written by :func:`offbench.fs.atomic_write`,
+all under one lock (``<out>/.lock``): two ``eval`` runs finishing at once serialize their
 updates and a reader never sees a half-written table.
 """
 
@@ -18,7 +21,6 @@ import csv
 import io
 import json
 import os
-import tempfile
 from collections.abc import Iterable
 from contextlib import contextmanager
 from pathlib import Path
@@ -27,9 +29,10 @@ from typing import Any
 import numpy as np
 from filelock import FileLock
 
-from offbench.errors import OffbenchError
+from offbench.errors import InvalidInputError
+from offbench.fs import atomic_write, make_dirs, temp_name
 from offbench.report import stats
-from offbench.report.runs_index import Run, RunIndex, scan_runs
+from offbench.report.runs_index import Run, RunIndex, dataset_folder, scan_runs
 
 KIND = "offbench-leaderboard/1"
 README = "README.md"
@@ -45,8 +48,13 @@ STATS_NOTE = (
 
 
 def slug(dataset_id: str) -> str:
-    """The file and folder name of a dataset id (what ``run_path`` uses)."""
-    return dataset_id.replace("/", "__")
+    """The file stem of a dataset's tables: its run folder's name (``run_path``'s rule)."""
+    return dataset_folder(dataset_id)
+
+
+def table_file(out: Path, dataset_id: str, ext: str) -> Path:
+    """``<out>/<stem>.<ext>``; never ``with_suffix``, which would cut an id at its last dot."""
+    return out / f"{slug(dataset_id)}.{ext}"
 
 
 def _r(x: float | None, nd: int = 4) -> float | None:
@@ -58,30 +66,31 @@ def _fmt(x: float | None, nd: int = 1) -> str:
     return "n/a" if x is None else f"{x:.{nd}f}"
 
 
-def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write to a temp file in the same folder, then rename over ``path``."""
-    raw = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(raw)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide committed tables from other users
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def dump_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
+
+
+def check_writable(out: Path) -> Path:
+    """Create ``out`` and prove a file can be made there, before any work starts.
+
+    A permission, read-only or full-disk error stays an ``OSError`` (the CLI names it in
+    one line); a path through a regular file is a bad ``--out``.
+    """
+    try:
+        make_dirs(out)
+    except (FileExistsError, NotADirectoryError):
+        raise InvalidInputError(f"--out {out} is not a folder; pass a folder for the tables"
+                                ) from None
+    probe = out / temp_name("probe")
+    probe.open("xb").close()
+    probe.unlink()
+    return out
 
 
 @contextmanager
 def locked(out: Path):
     """Hold ``<out>/.lock`` (across processes) while a build writes."""
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)
     with FileLock(str(out / LOCK)):
         yield
 
@@ -202,7 +211,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
         )
     if not doc["rows"]:
         lines.append("| (no complete runs) | | | | | | | | |")
-    lines += ["", f"![learning curves]({slug(ds['dataset_id'])}.png)", ""]
+    lines += ["", f"![learning curves]({table_file(Path(), ds['dataset_id'], 'png')})", ""]
     lines += excluded_section(doc["excluded"])
     return "\n".join(lines) + "\n"
 
@@ -259,6 +268,14 @@ def aggregate(docs: list[dict[str, Any]], reps: int, seed: int) -> dict[str, dic
     return out
 
 
+def _protocol_line(d: dict[str, Any]) -> str:
+    p = d["protocol"]
+    return (f"- `{d['dataset']['dataset_id']}` (sha256 `{str(d['dataset']['sha256'])[:12]}`): "
+            f"{_listing(p.get('num_updates', []))} updates, eval every "
+            f"{_listing(p.get('eval_every', []))}, {_listing(p.get('eval_episodes', []))} "
+            f"episodes; score: {d['score']}")
+
+
 def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
                   extra: list[str] | None = None) -> str:
     """The summary across datasets: IQM [95% CI] per algorithm and dataset, plus aggregate."""
@@ -284,7 +301,8 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
         "",
     ]
     header = ["algorithm"] + [
-        f"[{d['dataset']['dataset_id']}]({slug(d['dataset']['dataset_id'])}.md)" for d in docs
+        f"[{d['dataset']['dataset_id']}]({table_file(Path(), d['dataset']['dataset_id'], 'md')})"
+        for d in docs
     ] + ["aggregate IQM [95% CI]"]
     lines += ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for algo in algos:
@@ -302,16 +320,7 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
                      f"{_fmt(a['iqm'])} [{_fmt(a['iqm_ci'][0])}, {_fmt(a['iqm_ci'][1])}] "
                      f"({a['datasets']}/{len(normalized)} datasets)")
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Protocol per dataset:", ""]
-    for d in docs:
-        p = d["protocol"]
-        lines.append(
-            f"- `{d['dataset']['dataset_id']}` (sha256 `{str(d['dataset']['sha256'])[:12]}`): "
-            f"{_listing(p.get('num_updates', []))} updates, eval every "
-            f"{_listing(p.get('eval_every', []))}, {_listing(p.get('eval_episodes', []))} "
-            f"episodes; score: {d['score']}"
-        )
-    lines.append("")
+    lines += ["", "Protocol per dataset:", "", *map(_protocol_line, docs), ""]
     lines += list(extra or [])
     excluded = [e for d in docs for e in d["excluded"]]
     lines += excluded_section(excluded)
@@ -331,6 +340,24 @@ def read_docs(out: Path) -> list[dict[str, Any]]:
     return docs
 
 
+MAX_WINDOW = 10_000  # evaluations; a curve longer than this is not a leaderboard's
+
+
+def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: int, reps: int,
+                  seed: int) -> list[str]:
+    """One dataset's .json/.csv/.md (and .png) files; returns their names."""
+    from offbench.report import curves as curve_mod
+
+    doc = dataset_doc(index, did, out, reps, seed)
+    files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc)}
+    if curves:
+        files["png"] = curve_mod.plot_dataset(index, did, window=window, reps=min(reps, 1000),
+                                              seed=seed)
+    for ext, data in files.items():
+        atomic_write(table_file(out, did, ext), data)
+    return [table_file(out, did, ext).name for ext in files]
+
+
 def build_leaderboards(
     runs: str | Path,
     out: str | Path,
@@ -347,31 +374,22 @@ def build_leaderboards(
 
     The README is rebuilt from every per-dataset JSON in ``out``, so updating one
     dataset (as ``eval`` does after a run) keeps the summary whole. Returns what was
-    written and which runs were excluded.
+    written and which runs were excluded. Bad arguments and an unwritable ``out`` fail
+    before any run is read.
     """
-    from offbench.report import curves as curve_mod
-
     runs, out = Path(runs), Path(out)
-    if window < 1:
-        raise OffbenchError(f"--window must be a positive number of evaluations, got {window}")
+    if not 1 <= window <= MAX_WINDOW:
+        raise InvalidInputError(
+            f"--window must be a number of evaluations from 1 to {MAX_WINDOW}, got {window}")
+    stats.check_reps(reps)
+    check_writable(out)
     index = scan_runs(runs, expected_sha=expected_sha, lookup=lookup)
     todo = sorted(datasets) if datasets is not None else index.datasets()
     written: list[str] = []
     with locked(out):
         for did in todo:
-            if did not in index.datasets_info:
-                continue
-            doc = dataset_doc(index, did, out, reps, seed)
-            base = out / slug(did)
-            atomic_write(base.with_suffix(".json"), dump_json(doc))
-            atomic_write(base.with_suffix(".csv"), render_csv(doc))
-            atomic_write(base.with_suffix(".md"), render_markdown(doc))
-            written += [f"{slug(did)}.{ext}" for ext in ("json", "csv", "md")]
-            if curves:
-                png = curve_mod.plot_dataset(index, did, window=window, reps=min(reps, 1000),
-                                             seed=seed)
-                atomic_write(base.with_suffix(".png"), png)
-                written.append(f"{slug(did)}.png")
+            if did in index.datasets_info:
+                written += write_dataset(index, did, out, curves, window, reps, seed)
         extra = []
         if (out / "gridworld-qerror.md").exists():
             extra = ["Grid-world Q error against exact Q* (the paper's Table 1): "

@@ -9,7 +9,8 @@ each also restricted to in-dataset pairs (the pair occurs in the training data) 
 out-of-dataset pairs. The in and out totals add up to the total; the in and out means
 are means over their own pairs. Q* comes from value iteration with the agent's gamma.
 Agents are trained by the library's ``run_seeds`` (the same run directories as
-``offbench eval``); an existing complete run is reused, not retrained.
+``offbench eval``); an existing complete run is reused, not retrained. Only algorithms
+whose spec says ``has_q_values`` can be scored (BC's outputs are policy logits).
 """
 
 from __future__ import annotations
@@ -20,14 +21,14 @@ from typing import Any
 
 import numpy as np
 
-from offbench.errors import OffbenchError
+from offbench.agents import builtin_names, spec
+from offbench.errors import InvalidInputError
+from offbench.fs import atomic_write
 from offbench.report import GRID_DATASET, stats
-from offbench.report.leaderboard import atomic_write, dump_json, locked
-from offbench.report.training import ensure_runs, options_for
+from offbench.report.leaderboard import check_writable, dump_json, locked
 
-DEFAULT_ALGOS = ("dql", "cql", "iql", "diql")
-# Their q_values are policy logits, not action values: a Q error would be meaningless.
-NOT_Q_LEARNERS = {"bc": "its q_values are policy logits"}
+# The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
+DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
 BASENAME = "gridworld-qerror"
 KIND = "offbench-qerror/1"
 METRICS = ("total", "total_in", "total_out", "over", "over_in", "over_out")
@@ -81,7 +82,7 @@ def grid_env(dataset, gamma: float):
             kwargs = {}
     inner = gym.make(env_id, **kwargs).unwrapped
     if not isinstance(inner, GridWorldEnv):
-        raise OffbenchError(
+        raise InvalidInputError(
             f"dataset {dataset.id} is from {env_id}, not a grid world; qerror needs exact Q*: "
             f"use --dataset {GRID_DATASET} or another grid-world dataset"
         )
@@ -98,13 +99,16 @@ def in_dataset_mask(dataset, env) -> np.ndarray:
 
 
 def agent_from_run(run_dir: Path, obs_dim: int, num_actions: int):
-    """Rebuild the agent a run saved in its final checkpoint."""
-    from offbench.agents import get_algo, make_config
+    """Rebuild the agent a run saved in its final checkpoint, on the CPU."""
+    from offbench.agents import config_class, config_options, get_algo, make_config
     from offbench.train import runs
 
     ckpt = runs.load_checkpoint(run_dir / runs.CHECKPOINT)
     cls = get_algo(ckpt["algo"])
-    agent = cls(make_config(cls, ckpt["config"]), obs_dim, num_actions)
+    # Fields a newer config dropped (the run protocol moved out) are not the agent's.
+    known = {o["name"] for o in config_options(config_class(cls))}
+    saved = {k: v for k, v in ckpt["config"].items() if k in known}
+    agent = cls(make_config(cls, {**saved, "device": "cpu"}), obs_dim, num_actions)
     agent.load_state_dict(ckpt["agent"])
     return agent, ckpt
 
@@ -123,6 +127,47 @@ def run_errors(run_dir: Path, dataset, mask: np.ndarray) -> dict[str, Any]:
             "gamma": gamma}
 
 
+def check_q_learners(algos: list[str]) -> None:
+    """Refuse, before any training, an algorithm whose spec has no Q-values."""
+    for algo in algos:
+        if not spec(algo).has_q_values:
+            raise InvalidInputError(
+                f"qerror cannot score {algo}: it has no Q-values (its outputs are not action "
+                f"values); pick Q-learners, e.g. --algo {','.join(DEFAULT_ALGOS)}"
+            )
+
+
+def algo_row(algo: str, seeds: list[int], paths: list[Path], results: list[dict[str, Any]],
+             runs_dir: Path) -> dict[str, Any]:
+    """One table row: each metric's mean, std and per-seed values over the seeds."""
+    row: dict[str, Any] = {"algo": algo, "seeds": seeds,
+                           "num_updates": sorted({r["update"] for r in results}),
+                           "runs": [p.relative_to(runs_dir).as_posix() for p in paths]}
+    for key in METRICS:
+        vals = [r["errors"][key] for r in results if r["errors"][key] is not None]
+        m, s = stats.mean_std(vals) if vals else (None, None)
+        row[key] = {"mean": _r(m), "std": _r(s), "per_seed": [_r(v) for v in vals]}
+    return row
+
+
+def table_doc(dataset, mask: np.ndarray, rows: list[dict[str, Any]], gammas: set[float]
+              ) -> dict[str, Any]:
+    return {
+        "kind": KIND,
+        "dataset": {"id": dataset.id, "sha256": dataset.sha256},
+        "gamma": sorted(gammas),
+        "pairs": {"in_dataset": int(mask.sum()), "out_of_dataset": int((~mask).sum()),
+                  "total": int(mask.size)},
+        "definitions": {
+            "total": "sum over decision (state, action) pairs of |Q - Q*|",
+            "over": "mean over pairs of Q - Q* (positive = overestimation)",
+            "in/out": "pair occurs / does not occur in the dataset; total_in + total_out = total",
+            "std": "sample std (ddof=1) over seeds",
+        },
+        "rows": rows,
+    }
+
+
 def run_qerror(
     algos: list[str],
     seeds: list[int],
@@ -137,59 +182,35 @@ def run_qerror(
     """Train (or reuse) each algorithm x seed on a grid-world dataset and write Table 1.
 
     Writes ``<out>/gridworld-qerror.{md,csv,json}`` and ``.png`` (heat maps of the mean
-    Q - Q* per cell and action); returns the JSON document.
+    Q - Q* per cell and action); returns the JSON document. Bad arguments, a non-grid
+    dataset and an unwritable ``out`` fail before any training.
     """
     from offbench.data import catalog_entries, load_dataset
+    from offbench.train import ensure_runs, options_for
 
     if not algos or not seeds:
-        raise OffbenchError("qerror needs at least one --algo and one seed")
-    for algo in algos:
-        if algo in NOT_Q_LEARNERS:
-            raise OffbenchError(
-                f"qerror cannot score {algo}: {NOT_Q_LEARNERS[algo]}; pick Q-learners, e.g. "
-                f"--algo {','.join(DEFAULT_ALGOS)}"
-            )
+        raise InvalidInputError("qerror needs at least one --algo and one seed")
+    check_q_learners(algos)
+    runs_dir, out = Path(runs_dir), check_writable(Path(out))
+    per_algo = options_for(algos, dict(overrides or {}))
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
-    runs_dir, out = Path(runs_dir), Path(out)
     env = grid_env(dataset, 0.99)  # fails early on a non-grid dataset
     mask = in_dataset_mask(dataset, env)
     rows, diffs, gammas = [], {}, set()
-    per_algo = options_for(algos, dict(overrides or {}))
     for algo in algos:
         paths = ensure_runs(algo, dataset, seeds, runs_dir, per_algo[algo], quiet,
                             need_checkpoint=True)
         results = [run_errors(p, dataset, mask) for p in paths]
         diffs[algo] = np.mean([r["diff"] for r in results], axis=0)
         gammas |= {r["gamma"] for r in results}
-        row: dict[str, Any] = {"algo": algo, "seeds": seeds,
-                               "num_updates": sorted({r["update"] for r in results}),
-                               "runs": [p.relative_to(runs_dir).as_posix() for p in paths]}
-        for key in METRICS:
-            vals = [r["errors"][key] for r in results if r["errors"][key] is not None]
-            m, s = stats.mean_std(vals) if vals else (None, None)
-            row[key] = {"mean": _r(m), "std": _r(s), "per_seed": [_r(v) for v in vals]}
-        rows.append(row)
-    doc = {
-        "kind": KIND,
-        "dataset": {"id": dataset.id, "sha256": dataset.sha256},
-        "gamma": sorted(gammas),
-        "pairs": {"in_dataset": int(mask.sum()), "out_of_dataset": int((~mask).sum()),
-                  "total": int(mask.size)},
-        "definitions": {
-            "total": "sum over decision (state, action) pairs of |Q - Q*|",
-            "over": "mean over pairs of Q - Q* (positive = overestimation)",
-            "in/out": "pair occurs / does not occur in the dataset; total_in + total_out = total",
-            "std": "sample std (ddof=1) over seeds",
-        },
-        "rows": rows,
-    }
+        rows.append(algo_row(algo, seeds, paths, results, runs_dir))
+    doc = table_doc(dataset, mask, rows, gammas)
+    files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc)}
+    if figure:
+        files["png"] = heatmap_png(diffs, env, mask, dataset.id)
     with locked(out):
-        base = out / BASENAME
-        atomic_write(base.with_suffix(".json"), dump_json(doc))
-        atomic_write(base.with_suffix(".csv"), render_csv(doc))
-        atomic_write(base.with_suffix(".md"), render_markdown(doc))
-        if figure:
-            atomic_write(base.with_suffix(".png"), heatmap_png(diffs, env, mask, dataset.id))
+        for ext, data in files.items():
+            atomic_write(out / f"{BASENAME}.{ext}", data)
     return doc
 
 

@@ -14,8 +14,28 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from offbench.errors import OffbenchError
+from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import runs as runfiles
+
+# Folder names come from ``run_path`` alone (the one naming rule), asked with placeholders.
+_SOME_ID, _SOME_ALGO = "ns/name-v0", "algo"
+
+
+def dataset_folder(dataset_id: str) -> str:
+    """The folder name ``run_path`` gives a dataset id (also the stem of its tables)."""
+    return runfiles.run_path("", dataset_id, _SOME_ALGO, 0).parts[0]
+
+
+def algo_folder(algo: str) -> str:
+    """The folder name ``run_path`` gives an algorithm (``pkg.mod:Class`` -> ``pkg.mod.Class``)."""
+    return runfiles.run_path("", _SOME_ID, algo, 0).parts[1]
+
+
+def dataset_id_from_folder(folder: str) -> str:
+    """Best guess of the id a dataset folder stands for, only for a run whose own files
+    do not say (inverts ``run_path``'s '/' -> '__', exact unless an id holds '__')."""
+    sep = dataset_folder(_SOME_ID).removeprefix("ns").removesuffix("name-v0")
+    return folder.replace(sep, "/")
 
 
 def _read_json(path: Path) -> Any:
@@ -151,7 +171,7 @@ def _sha_of(config: dict, summary: dict | None) -> str | None:
 def _dataset_id_of(config: dict, summary: dict | None, folder: str) -> str:
     ds = config.get("dataset") if isinstance(config.get("dataset"), dict) else {}
     return (ds.get("id") or config.get("dataset_id") or (summary or {}).get("dataset_id")
-            or folder.replace("__", "/"))
+            or dataset_id_from_folder(folder))
 
 
 def _seed_of(config: dict, folder: str) -> int | None:
@@ -217,6 +237,49 @@ def _run_dirs(root: Path) -> list[Path]:
     return found
 
 
+def _read_run(root: Path, d: Path) -> Run | Excluded:
+    """One run folder as a complete candidate run, or why it is left out."""
+    rel = d.relative_to(root).as_posix()
+    config = _read_json(d / runfiles.CONFIG)
+    if not isinstance(config, dict):
+        return Excluded(rel, dataset_id_from_folder(d.parts[-3]), d.parts[-2],
+                        _seed_of({}, d.name), "no readable config.json")
+    summary = _read_json(d / runfiles.SUMMARY)
+    did = _dataset_id_of(config, summary, d.parts[-3])
+    algo = str(config.get("algo") or d.parts[-2])
+    seed = _seed_of(config, d.name)
+    evals = [e for e in runfiles.read_jsonl(d / runfiles.EVALS) if "mean_return" in e]
+    reason = None
+    if not isinstance(summary, dict):
+        reason = "incomplete: no summary.json (still running, interrupted or failed)"
+    elif summary.get("status") != "complete":
+        reason = f"incomplete: summary status is {summary.get('status')!r}"
+    elif not evals:
+        reason = "incomplete: no evaluations in evals.jsonl"
+    if reason:
+        return Excluded(rel, did, algo, seed, reason)
+    return Run(d, did, algo, -1 if seed is None else seed, config, summary, evals)
+
+
+def _reference(did: str, group: list[Run], expected_sha: dict[str, str] | None,
+               lookup: bool) -> DatasetInfo:
+    """What the runs of ``did`` must have been trained on: given, catalog/store, or majority."""
+    configs = [r.config for r in group]
+    if expected_sha and did in expected_sha:
+        return _info_from_runs(did, configs, expected_sha[did], "given")
+    info = lookup_dataset(did) if lookup else None
+    if info is not None:
+        base = _info_from_runs(did, configs, info.sha256, info.sha_source)
+        for key, value in base.as_dict().items():
+            if getattr(info, key) is None:
+                setattr(info, key, value)
+        return info
+    shas = Counter(r.dataset_sha256 for r in group)
+    top = max(sorted(shas, key=str), key=lambda s: shas[s]) if shas else None
+    return _info_from_runs(did, configs, top, "runs (not verified: dataset is neither in the "
+                           "catalog nor installed)")
+
+
 def scan_runs(
     root: str | Path,
     expected_sha: dict[str, str] | None = None,
@@ -231,57 +294,21 @@ def scan_runs(
     """
     root = Path(root)
     if not root.is_dir():
-        raise OffbenchError(
+        raise InvalidInputError(
             f"no runs folder at '{root}'; train some with `offbench eval --out {root}` "
             "or pass --runs DIR"
         )
     index = RunIndex(root=root, runs=[], excluded=[])
-    candidates: list[Run] = []
-    for d in _run_dirs(root):
-        rel = d.relative_to(root).as_posix()
-        config = _read_json(d / runfiles.CONFIG)
-        if not isinstance(config, dict):
-            index.excluded.append(Excluded(rel, d.parts[-3].replace("__", "/"), d.parts[-2],
-                                           _seed_of({}, d.name), "no readable config.json"))
-            continue
-        summary = _read_json(d / runfiles.SUMMARY)
-        did = _dataset_id_of(config, summary, d.parts[-3])
-        algo = str(config.get("algo") or d.parts[-2])
-        seed = _seed_of(config, d.name)
-        evals = [e for e in runfiles.read_jsonl(d / runfiles.EVALS) if "mean_return" in e]
-        reason = None
-        if not isinstance(summary, dict):
-            reason = "incomplete: no summary.json (still running, interrupted or failed)"
-        elif summary.get("status") != "complete":
-            reason = f"incomplete: summary status is {summary.get('status')!r}"
-        elif not evals:
-            reason = "incomplete: no evaluations in evals.jsonl"
-        if reason:
-            index.excluded.append(Excluded(rel, did, algo, seed, reason))
-            continue
-        candidates.append(Run(d, did, algo, -1 if seed is None else seed, config, summary, evals))
-
     by_dataset: dict[str, list[Run]] = {}
-    for run in candidates:
-        by_dataset.setdefault(run.dataset_id, []).append(run)
+    for d in _run_dirs(root):
+        found = _read_run(root, d)
+        if isinstance(found, Excluded):
+            index.excluded.append(found)
+        else:
+            by_dataset.setdefault(found.dataset_id, []).append(found)
     for did in sorted(set(by_dataset) | {e.dataset_id for e in index.excluded if e.dataset_id}):
         group = by_dataset.get(did, [])
-        configs = [r.config for r in group]
-        if expected_sha and did in expected_sha:
-            info = _info_from_runs(did, configs, expected_sha[did], "given")
-        else:
-            info = lookup_dataset(did) if lookup else None
-            if info is not None:
-                base = _info_from_runs(did, configs, info.sha256, info.sha_source)
-                for key, value in base.as_dict().items():
-                    if getattr(info, key) is None:
-                        setattr(info, key, value)
-            else:
-                shas = Counter(r.dataset_sha256 for r in group)
-                top = max(sorted(shas, key=str), key=lambda s: shas[s]) if shas else None
-                info = _info_from_runs(did, configs, top, "runs (not verified: dataset is "
-                                       "neither in the catalog nor installed)")
-        index.datasets_info[did] = info
+        info = index.datasets_info[did] = _reference(did, group, expected_sha, lookup)
         for run in group:
             if info.sha256 is not None and run.dataset_sha256 != info.sha256:
                 index.excluded.append(Excluded(

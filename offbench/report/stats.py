@@ -22,8 +22,20 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from offbench.errors import InvalidInputError
+
 DEFAULT_REPS = 2000
 DEFAULT_SEED = 0
+# Resamples beyond this change a 95% CI by less than its last printed digit, and cost
+# reps x seeds floats of memory: 10^9 was a MemoryError, not a better interval.
+MIN_REPS, MAX_REPS = 100, 100_000
+
+
+def check_reps(reps: int) -> None:
+    """Refuse a bootstrap size outside [MIN_REPS, MAX_REPS] with one line."""
+    if isinstance(reps, bool) or not isinstance(reps, int) or not MIN_REPS <= reps <= MAX_REPS:
+        raise InvalidInputError(
+            f"--reps must be from {MIN_REPS} to {MAX_REPS} bootstrap resamples, got {reps}")
 
 
 def _iqm_weights(n: int) -> np.ndarray:
