@@ -65,6 +65,10 @@ def parse_id(dataset_id: str) -> DatasetId:
             raise _refuse(dataset_id, f"a segment is longer than {MAX_SEGMENT_LENGTH}")
         if not _SEGMENT.match(seg):
             raise _refuse(dataset_id, f"segment {seg!r} has a leading dot/dash or odd characters")
+        if "__" in seg:
+            # Run folders and leaderboard files spell '/' as '__'; a '__' of its own would
+            # make a/b__c-v0 and a__b/c-v0 share one folder.
+            raise _refuse(dataset_id, f"segment {seg!r} contains '__'")
     m = _LAST.match(segments[-1])
     if not m:
         raise _refuse(dataset_id, "it does not end in name-vN")

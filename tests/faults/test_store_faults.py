@@ -55,7 +55,8 @@ def test_delete_with_dotdot_id_refuses_and_deletes_nothing(tmp_path):
 
 @pytest.mark.parametrize(
     "bad", ["../x-v0", "a/../../x-v0", "/etc/x-v0", "a//x-v0", "a/./x-v0", "a\\b/x-v0",
-            "a/.hidden/x-v0", "x\x00y-v0", "a/" * 10 + "x-v0", "n" * 300 + "-v0", "a/x-v01"],
+            "a/.hidden/x-v0", "x\x00y-v0", "a/" * 10 + "x-v0", "n" * 300 + "-v0", "a/x-v01",
+            "a__b/c-v0", "a/b__c-v0"],
 )
 def test_parse_id_refuses_unsafe_ids(bad):
     from offbench.data.ids import parse_id
