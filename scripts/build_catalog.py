@@ -53,15 +53,6 @@ COMMANDS.append(
     "--seed 0 --id offbench/gridworld/random-v0 --opt coverage=0.65"
 )
 
-# Until offbench.collect.POLICIES lists them itself.
-EXTRA_POLICIES = {
-    "dqlrnd": "offbench.collect.dqlrnd:collect_dqlrnd",
-    "expert": "offbench.collect.dqlrnd:collect_expert",
-    "medium": "offbench.collect.dqlrnd:collect_medium",
-    "gridworld-uniform": "offbench.collect.gridworld_uniform:collect_gridworld_uniform",
-}
-
-
 def parse_command(command: str) -> dict:
     """The arguments of a recorded ``offbench collect`` command line."""
     argv = shlex.split(command)
@@ -95,12 +86,10 @@ def main() -> None:
 
     torch.set_num_threads(1)
     import offbench
-    from offbench.collect import POLICIES, collect
+    from offbench.collect import collect
     from offbench.collect.refscores import normalized, reference_scores
     from offbench.data import mirror, store
-
-    for name, entry in EXTRA_POLICIES.items():
-        POLICIES.setdefault(name, entry)
+    from offbench.fs import atomic_write, make_dirs, staging_dir
     out = Path(args.out).resolve()
     timings_path = home / "collect_seconds.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
@@ -118,13 +107,12 @@ def main() -> None:
         collect(job["env_id"], job["policy"], job["steps"], job["seed"], did,
                 options=job["options"], metadata=reference_scores(job["env_id"]))
         timings[did] = round(time.perf_counter() - t0, 1)
-        timings_path.write_text(json.dumps(timings, indent=2))
+        atomic_write(timings_path, json.dumps(timings, indent=2))
         print(f"        {did}: {timings[did]} s", flush=True)
 
     ids = [parse_command(c)["dataset_id"] for c in COMMANDS]
-    (REPO / "scratch").mkdir(exist_ok=True)  # same filesystem as out, so moves are renames
-    staging = Path(tempfile.mkdtemp(prefix="catalog-", dir=REPO / "scratch"))
-    try:
+    # in scratch/, on the same filesystem as out, so the moves below are renames
+    with staging_dir(REPO / "scratch", "catalog") as staging:
         mirror.publish(ids, staging)
         index = json.loads((staging / mirror.INDEX).read_text())
         catalog = {"format": "offbench-catalog/1", "offbench_version": offbench.__version__,
@@ -166,16 +154,14 @@ def main() -> None:
                 )
             print(f"{did:36s} {ds.num_episodes:6d} ep  mean {rets.mean():9.2f}  "
                   f"size {index['datasets'][did]['files']['data.h5']['size']:>9,}", flush=True)
-        (staging / "catalog.json").write_text(json.dumps(catalog, indent=2, sort_keys=True) + "\n")
-        (staging / "README.md").write_text(readme(catalog["datasets"]))
-        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(staging / "catalog.json", json.dumps(catalog, indent=2, sort_keys=True) + "\n")
+        atomic_write(staging / "README.md", readme(catalog["datasets"]))
+        make_dirs(out)
         for item in sorted(staging.iterdir()):
             dest = out / item.name
             if dest.is_dir():
                 shutil.rmtree(dest)
             os.replace(item, dest)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     total = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"wrote {out} ({total / 1e6:.1f} MB); store kept at {home}", file=sys.stderr)
 

@@ -9,8 +9,10 @@ import pytest
 import torch
 
 import offbench
-from offbench.collect import POLICIES, collect
-from offbench.collect.online_dqn import RND, DQNConfig, OnlineDQN, RunningMeanStd, make_config
+from offbench.agents.dql import DQL
+from offbench.collect import collect
+from offbench.collect.online_dqn import DQNConfig, NoveltyBonus, OnlineDQN, RunningMeanStd
+from offbench.collect.options import parse_options
 from offbench.collect.recorder import EpisodeRecorder
 from offbench.collect.refscores import expert_reference, normalized, reference_scores
 from offbench.data import store
@@ -18,21 +20,9 @@ from offbench.data.integrity import check_dataset
 from offbench.envs import GRIDWORLD_ID
 from offbench.errors import OffbenchError
 
-MINE = {
-    "dqlrnd": "offbench.collect.dqlrnd:collect_dqlrnd",
-    "expert": "offbench.collect.dqlrnd:collect_expert",
-    "medium": "offbench.collect.dqlrnd:collect_medium",
-    "gridworld-uniform": "offbench.collect.gridworld_uniform:collect_gridworld_uniform",
-}
 SMALL = {"learning_starts": "200", "train_freq": "1", "target_update": "100"}
 TINY_TRAIN = {"train_steps": "1200", "eval_every": "400", "eval_episodes": "2",
               "learning_starts": "200"}
-
-
-@pytest.fixture(autouse=True)
-def _policies(monkeypatch):
-    for name, entry in MINE.items():
-        monkeypatch.setitem(POLICIES, name, entry)
 
 
 def test_running_mean_std_matches_numpy():
@@ -53,48 +43,72 @@ def test_epsilon_schedule_is_linear_then_flat():
 
 
 def test_dqn_target_bootstraps_through_truncation_not_termination():
-    """y = r + gamma (1 - terminated) max Q_hat(s'): with lr=0 the loss shows the target."""
+    """y = r + gamma (1 - terminated) max Q_hat(s'): with Q = 0 the loss shows the target."""
     torch.manual_seed(0)
-    agent = OnlineDQN(2, 2, DQNConfig(lr=0.0, batch_size=2, buffer_size=2, gamma=0.5), seed=0)
+    learner = OnlineDQN(2, 2, DQNConfig(batch_size=2, buffer_size=2, gamma=0.5), seed=0)
+    agent = learner.agent
+    assert isinstance(agent, DQL)  # the offline agent's update, fed online
     for p in agent.q_target.parameters():
         torch.nn.init.zeros_(p)
     agent.q_target[-1].bias.data[:] = torch.tensor([4.0, 6.0])  # max_a' Q_hat = 6 everywhere
     for p in agent.q.parameters():
         torch.nn.init.zeros_(p)  # Q = 0, so the Huber loss reveals |y|
     obs = np.zeros(2, np.float32)
-    agent.replay.add(obs, 0, 1.0, obs, 0.0)  # truncated or running: y = 1 + 0.5 * 6 = 4
-    agent.replay.add(obs, 1, 1.0, obs, 1.0)  # terminated: y = 1
-    agent.rng = np.random.default_rng(0)
-    sampled = agent.replay.sample(np.random.default_rng(0), 2)[4].numpy()
-    loss = agent.update()["loss"]
+    learner.replay.add(obs, 0, 1.0, obs, 0.0)  # truncated or running: y = 1 + 0.5 * 6 = 4
+    learner.replay.add(obs, 1, 1.0, obs, 1.0)  # terminated: y = 1
+    learner.rng = np.random.default_rng(0)
+    sampled = learner.replay.sample(np.random.default_rng(0), 2).terminated.numpy()
+    loss = float(learner.update()["loss"])
     ys = np.where(sampled == 1.0, 1.0, 4.0)
     assert loss == pytest.approx(np.mean(np.abs(ys) - 0.5))  # Huber for |y| >= 1
+    assert agent.updates_done == learner.updates == 1
+
+
+def test_target_copies_follow_env_steps_and_gradients_are_clipped():
+    cfg = DQNConfig(batch_size=4, buffer_size=50, learning_starts=3, train_freq=2,
+                    target_update=5, max_grad_norm=1e-3, hidden=8)
+    learner = OnlineDQN(4, 2, cfg, seed=0)
+    agent = learner.agent
+    norms = []
+    agent.q_opt.register_step_pre_hook(lambda *_: norms.append(
+        torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in agent.q.parameters()]))))
+    copies = []
+
+    def same():
+        return all(torch.equal(a, b) for a, b in zip(agent.q.parameters(),
+                                                        agent.q_target.parameters(), strict=True))
+    learner.run(gym.make("CartPole-v1"), 12, 0, on_step=lambda t: copies.append(same()) and False)
+    assert learner.updates == 5  # env steps 4, 6, 8, 10, 12
+    # Q_hat = Q before the first update, and from each copy (steps 5, 10) to the next update
+    assert [t + 1 for t, c in enumerate(copies) if c] == [1, 2, 3, 5, 10, 11]
+    assert max(float(n) for n in norms) <= 1e-3 * (1 + 1e-5)  # clipped before each step
 
 
 def test_rnd_bonus_is_low_on_visited_states_and_high_on_new_ones():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    rnd = RND(4)
+    rnd = NoveltyBonus(4)
     visited = rng.normal(0.0, 0.3, size=(2000, 4)).astype(np.float32)
     rnd.obs_rms.update(visited)
     for _ in range(400):
         rnd.train_step(torch.as_tensor(visited[rng.integers(0, 2000, 64)]))
     far = rng.normal(0.0, 0.3, size=(200, 4)).astype(np.float32) + np.float32(1.5)
-    assert rnd.bonus(visited[:200]).mean() * 3 < rnd.bonus(far).mean()
+    assert rnd(visited[:200]).mean() * 3 < rnd(far).mean()
 
 
 def test_explorer_bonus_falls_on_the_states_it_visits():
     """After a short DQN+RND run on CartPole, the bonus on states the explorer saw often is
     below the bonus on states it never reached."""
     env = gym.make("CartPole-v1")
-    agent = OnlineDQN(4, 2, make_config("CartPole-v1", {"rnd_weight": 0.1, **SMALL}), seed=0)
+    given = parse_options("dqlrnd", DQNConfig, {"rnd_weight": "0.1", **SMALL})
+    agent = OnlineDQN(4, 2, DQNConfig.for_env("CartPole-v1", given), seed=0)
     rec = EpisodeRecorder()
     agent.run(env, 1000, 0, on_transition=rec.step, on_reset=rec.reset)
     seen = rec.arrays()["observations"]
     unvisited = np.array([[2.2, 2.5, 0.19, 2.5], [-2.2, -2.5, -0.19, -2.5],
                           [2.0, -2.0, -0.15, 3.0], [-2.0, 2.0, 0.15, -3.0]], np.float32)
     assert np.abs(seen[:, 0]).max() < 2.0  # these really were never visited
-    assert np.median(agent.rnd.bonus(seen)) < agent.rnd.bonus(unvisited).min()
+    assert np.median(agent.bonus(seen)) < agent.bonus(unvisited).min()
 
 
 def test_dqlrnd_collect_records_clean_episodes_and_is_reproducible():

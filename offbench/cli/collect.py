@@ -2,24 +2,38 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from typing import Annotated
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from offbench.cli import app
-from offbench.cli._common import console, fail, print_json
-from offbench.collect import POLICIES, collect
+from offbench.cli._common import console, err_console, fail, print_json
+from offbench.collect import POLICIES, WriteFailedError, collect
 
 
-def parse_options(pairs: list[str]) -> dict[str, str]:
-    out = {}
+def split_pairs(pairs: list[str]) -> dict[str, str]:
+    """``--opt key=value`` flags as a dict; each key at most once."""
+    out: dict[str, str] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
+        key = key.strip()
         if not sep or not key:
             fail(f"--opt {pair!r}: expected key=value")
+        if key in out:
+            fail(f"--opt {key} is given twice ({out[key]!r} and {value!r}); give it once")
         out[key] = value
     return out
+
+
+def _exit_after_failed_write(exc: WriteFailedError) -> None:
+    """Say why and leave at once: freeing HDF5's broken file ids at exit can segfault."""
+    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(2)
 
 
 @app.command("collect")
@@ -45,26 +59,12 @@ def collect_cmd(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Collect a dataset with a behaviour policy; it becomes visible only when complete."""
-    if steps <= 0:
-        fail(f"--steps must be a positive number of env steps, got {steps}")
-    options = parse_options(opt or [])
-    with Progress(
-        TextColumn("[bold]collect"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-        console=console,
-        disable=quiet or json_out,
-        transient=False,
-    ) as progress:
-        task = progress.add_task("collect", total=steps, info="")
-
-        def on_step(done: int, episodes: int, ret: float | None) -> None:
-            info = f"episodes {episodes}" + (f"  last return {ret:.1f}" if ret is not None else "")
-            progress.update(task, completed=done, info=info)
-
-        did = collect(env, policy, steps, seed, dataset_id, options=options, on_step=on_step)
+    options = split_pairs(opt or [])
+    try:
+        did = _collect_with_progress(env, policy, steps, seed, dataset_id, options,
+                                     quiet or json_out)
+    except WriteFailedError as exc:
+        _exit_after_failed_write(exc)
     from offbench.data import store
 
     manifest = store.read_manifest(store.dataset_dir(did))
@@ -79,6 +79,28 @@ def collect_cmd(
         print_json(result)
     else:
         console.print(
-            f"[green]wrote[/] {did}: {result['total_steps']} steps, {result['total_episodes']} episodes, "
-            f"{result['size']:,} bytes, sha256 {result['sha256'][:16]}…"
+            f"[green]wrote[/] {did}: {result['total_steps']} steps, "
+            f"{result['total_episodes']} episodes, {result['size']:,} bytes, "
+            f"sha256 {result['sha256'][:16]}…"
         )
+
+
+def _collect_with_progress(env: str, policy: str, steps: int, seed: int, dataset_id: str,
+                           options: dict[str, str], quiet: bool) -> str:
+    with Progress(
+        TextColumn("[bold]collect"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=quiet,
+        transient=False,
+    ) as progress:
+        task = progress.add_task("collect", total=steps, info="")
+
+        def on_step(done: int, episodes: int, ret: float | None) -> None:
+            info = f"episodes {episodes}" + (f"  last return {ret:.1f}" if ret is not None else "")
+            progress.update(task, completed=done, info=info)
+
+        return collect(env, policy, steps, seed, dataset_id, options=options, on_step=on_step)

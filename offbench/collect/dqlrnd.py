@@ -5,8 +5,9 @@ and ``medium``.
   ``online_dqn``); every transition the explorer experiences is recorded, so the data spans
   its whole learning curve, from near-random to good behaviour.
 - ``expert``: DQN trained online (with the RND bonus where it helps, e.g. MountainCar),
-  evaluated every ``eval_every`` steps on ``eval_episodes`` greedy episodes; the best
-  evaluated checkpoint is rolled out epsilon-greedily (``epsilon``, D4RL-like) for the budget.
+  evaluated every ``eval_every`` steps on ``eval_episodes`` greedy episodes (the shared
+  evaluator, on the run's evaluation seeds); the best evaluated checkpoint is rolled out
+  epsilon-greedily (``epsilon``, D4RL-like) for the budget.
 - ``medium``: from the same training run, the first evaluated checkpoint whose normalized
   score is within 10 points of half the expert's (D4RL-style early stopping; the closest one
   if none is).
@@ -17,13 +18,12 @@ its recipe, so collecting both quality levels trains once.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,92 +31,110 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from offbench.collect.online_dqn import OnlineDQN, coerce, evaluate, make_config
+from offbench.collect.online_dqn import DQNConfig, OnlineDQN, dql_agent, greedy
+from offbench.collect.options import PolicyOptions, require_range, takes
 from offbench.collect.recorder import EpisodeRecorder
+from offbench.fs import atomic_write
 
-# RND weight per env when the caller gives none: the bonus is scaled to unit std, so it is
-# comparable to one step of env reward.
-RND_WEIGHTS = {"CartPole-v1": 0.1, "MountainCar-v0": 1.0, "Acrobot-v1": 0.1}
 # Online training budget of the expert run per env (env steps), as rl-baselines3-zoo's.
 EXPERT_TRAIN_STEPS = {"CartPole-v1": 60_000, "MountainCar-v0": 150_000, "Acrobot-v1": 100_000}
 EXPERT_RND_WEIGHTS = {"MountainCar-v0": 1.0}
 MEDIUM_TOLERANCE = 10.0  # normalized points around half the expert's score
+CACHE_FORMAT = 3  # 3: evaluations on envs.evaluate's eval_seed(seed)
 
 
-def _dqn_options(rnd_default: float, **given: Any) -> dict[str, Any]:
-    opts = {k: v for k, v in given.items() if v is not None}
-    opts.setdefault("rnd_weight", rnd_default)
-    return opts
-
-
-def _build(env: gym.Env, seed: int, overrides: dict[str, Any]) -> OnlineDQN:
-    cfg = make_config(env.spec.id if env.spec else None, overrides)
-    return OnlineDQN(int(np.prod(env.observation_space.shape)), int(env.action_space.n), cfg, seed)
-
-
+@takes(DQNConfig)
 def collect_dqlrnd(
-    env: gym.Env,
-    steps: int,
-    seed: int,
-    recorder: EpisodeRecorder,
-    on_episode: Callable[[float], None],
-    rnd_weight=None, lr=None, gamma=None, hidden=None, batch_size=None, buffer_size=None,
-    learning_starts=None, train_freq=None, target_update=None, eps_start=None, eps_end=None,
-    eps_fraction=None,
+    env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
+    on_episode: Callable[[float], None], cfg: DQNConfig,
 ) -> dict:
     """Record every transition of an online DQN + RND explorer trained for ``steps`` steps."""
-    env_id = env.spec.id if env.spec else ""
-    opts = _dqn_options(RND_WEIGHTS.get(env_id, 0.1), rnd_weight=rnd_weight, lr=lr,
-                        gamma=gamma, hidden=hidden, batch_size=batch_size,
-                        buffer_size=buffer_size, learning_starts=learning_starts,
-                        train_freq=train_freq, target_update=target_update,
-                        eps_start=eps_start, eps_end=eps_end, eps_fraction=eps_fraction)
-    agent = _build(env, seed, opts)
-    agent.run(env, steps, seed, on_transition=recorder.step, on_reset=recorder.reset,
-              on_episode=on_episode)
+    learner = OnlineDQN(_obs_dim(env), int(env.action_space.n), cfg, seed)
+    learner.run(env, steps, seed, on_transition=recorder.step, on_reset=recorder.reset,
+                on_episode=on_episode)
     # No wall times in the recipe: it is stored in the file, whose bytes must be reproducible.
-    return {"algorithm_name": "dqlrnd", "dqn": asdict(agent.cfg), "updates": agent.updates}
+    return {"algorithm_name": "dqlrnd", "dqn": asdict(cfg), "updates": learner.updates}
 
 
-def train_checkpoints(
-    env: gym.Env, seed: int, train_steps: int, eval_every: int, eval_episodes: int,
-    overrides: dict[str, Any],
-) -> dict[str, Any]:
+@dataclass
+class LevelOptions(PolicyOptions):
+    """Options of ``expert`` and ``medium``: the rollout's, the training run's, and the DQN's."""
+
+    epsilon: float = 0.05
+    train_steps: int = 0  # 0: the env's EXPERT_TRAIN_STEPS (100000 for other envs)
+    eval_every: int = 5000
+    eval_episodes: int = 10
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+
+    def __post_init__(self) -> None:
+        require_range("epsilon", self.epsilon, 0.0, 1.0)
+        require_range("train_steps", self.train_steps, 0, 1e9)
+        require_range("eval_every", self.eval_every, 1, 1e12)
+        require_range("eval_episodes", self.eval_episodes, 1, 1000)
+
+    @classmethod
+    def known(cls) -> dict[str, Any]:
+        own = {f.name: f.default for f in dataclasses.fields(cls) if f.name != "dqn"}
+        return {**own, **DQNConfig.known()}
+
+    @classmethod
+    def resolve(cls, env_id: str, given: dict[str, Any]) -> LevelOptions:
+        own = {k: v for k, v in given.items() if k in cls.__dataclass_fields__}
+        dqn = DQNConfig.for_env(env_id, {k: v for k, v in given.items() if k not in own},
+                                EXPERT_RND_WEIGHTS.get(env_id, 0.0))
+        opts = cls(**own, dqn=dqn)
+        if not opts.train_steps:
+            opts.train_steps = EXPERT_TRAIN_STEPS.get(env_id, 100_000)
+        return opts
+
+    def replay_bytes(self, obs_bytes: int, steps: int) -> int:
+        return self.dqn.replay_bytes(obs_bytes, self.train_steps)
+
+
+def _obs_dim(env: gym.Env) -> int:
+    return int(np.prod(env.observation_space.shape))
+
+
+def train_checkpoints(env: gym.Env, seed: int, opts: LevelOptions) -> dict[str, Any]:
     """Train online DQN, evaluating as it goes; returns the expert and medium checkpoints.
 
     Cached by recipe under the store's home, so ``expert`` and ``medium`` share one run.
     """
     from offbench.collect.refscores import normalized, reference_scores
+    from offbench.envs.evaluate import eval_seed, evaluate, make_eval_env
 
     env_id = env.spec.id
-    cfg = make_config(env_id, overrides)
-    recipe = {"cache_format": 2, "env_id": env_id, "seed": seed, "train_steps": train_steps,
-              "eval_every": eval_every, "eval_episodes": eval_episodes, "dqn": asdict(cfg)}
+    recipe = {"cache_format": CACHE_FORMAT, "env_id": env_id, "seed": seed,
+              "train_steps": opts.train_steps, "eval_every": opts.eval_every,
+              "eval_episodes": opts.eval_episodes, "dqn": asdict(opts.dqn)}
     path = _cache_path(recipe)
     if path.exists():
-        return _select(torch.load(path, weights_only=False))
+        return _select(torch.load(path, weights_only=True))
 
     refs = reference_scores(env_id)
-    agent = _build(env, seed, overrides)
+    learner = OnlineDQN(_obs_dim(env), int(env.action_space.n), opts.dqn, seed)
+    eval_envs = make_eval_env(env_id, opts.eval_episodes, **(env.spec.kwargs or {}))
     evals: list[dict[str, Any]] = []
     snapshots: list[dict[str, torch.Tensor]] = []
-    eval_seed = 1_000_000 + seed  # disjoint from the training and rollout seeds
 
     def on_step(t: int) -> bool:
-        if t % eval_every:
+        if t % opts.eval_every:
             return False
-        ret = float(evaluate(agent.greedy, env.spec, eval_episodes, eval_seed).mean())
+        ret = float(np.mean(evaluate(learner.agent, eval_envs, eval_seed(seed))))
         evals.append({"step": t, "return": ret, "normalized": normalized(ret, refs)})
-        snapshots.append({k: v.clone() for k, v in agent.q.state_dict().items()})
+        snapshots.append({k: v.clone() for k, v in learner.agent.q.state_dict().items()})
         return evals[-1]["normalized"] >= 100.0  # reached the documented reference
 
     t0 = time.perf_counter()
-    agent.run(gym.make(env.spec), train_steps, seed, on_step=on_step)
-    if not evals:  # a budget shorter than eval_every still yields one checkpoint
-        on_step(0)
+    try:
+        learner.run(gym.make(env.spec), opts.train_steps, seed, on_step=on_step)
+        if not evals:  # a budget shorter than eval_every still yields one checkpoint
+            on_step(0)
+    finally:
+        eval_envs.close()
     run = {"recipe": recipe, "train_seconds": round(time.perf_counter() - t0, 1),
            "evaluations": evals, "snapshots": snapshots}
-    _atomic_save(run, path)
+    atomic_write(path, lambda f: torch.save(run, f))
     return _select(run)
 
 
@@ -142,30 +160,11 @@ def _cache_path(recipe: dict) -> Path:
     return offbench_home() / "cache" / "online_dqn" / f"{key}.pt"
 
 
-def _atomic_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="tmp-", suffix=".pt", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _rollout(
-    which: str, env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
-    on_episode: Callable[[float], None], epsilon: float, train_steps: int, eval_every: int,
-    eval_episodes: int, overrides: dict[str, Any],
-) -> dict:
-    env_id = env.spec.id
-    train_steps = train_steps or EXPERT_TRAIN_STEPS.get(env_id, 100_000)
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    overrides.setdefault("rnd_weight", EXPERT_RND_WEIGHTS.get(env_id, 0.0))
-    trained = train_checkpoints(env, seed, train_steps, eval_every, eval_episodes, overrides)
-    agent = _build(env, seed, overrides)
-    agent.q.load_state_dict(trained[which]["state_dict"])
+def _rollout(which: str, env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
+             on_episode: Callable[[float], None], opts: LevelOptions) -> dict:
+    trained = train_checkpoints(env, seed, opts)
+    policy = dql_agent(opts.dqn, _obs_dim(env), int(env.action_space.n))
+    policy.q.load_state_dict(trained[which]["state_dict"])
     # The rollout's own seed stream: the same checkpoint rolled out twice gives the same data.
     rng = np.random.default_rng([seed, 1])
     obs, _ = env.reset(seed=seed + 1)
@@ -173,10 +172,10 @@ def _rollout(
     recorder.reset(obs)
     ret = 0.0
     for t in range(steps):
-        if rng.random() < epsilon:
+        if rng.random() < opts.epsilon:
             action = int(rng.integers(env.action_space.n))
         else:
-            action = int(agent.greedy(obs)[0])
+            action = greedy(policy, obs)
         obs, reward, term, trunc, _ = env.step(action)
         recorder.step(action, reward, obs, term, trunc)
         ret += float(reward)
@@ -189,43 +188,25 @@ def _rollout(
     info = trained[which]
     return {
         "algorithm_name": f"dqn-{which}",
-        "epsilon": epsilon,
+        "epsilon": opts.epsilon,
         "checkpoint": {"step": info["step"], "eval_return": info["return"],
                        "eval_normalized": round(info["normalized"], 2),
-                       "eval_episodes": eval_episodes},
+                       "eval_episodes": opts.eval_episodes},
         "training": {**{k: v for k, v in trained["recipe"].items() if k != "cache_format"},
                      "evaluations": [[e["step"], round(e["return"], 2)]
                                      for e in trained["evaluations"]]},
     }
 
 
-def collect_expert(
-    env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
-    on_episode: Callable[[float], None],
-    epsilon: float = 0.05, train_steps: int = 0, eval_every: int = 5000, eval_episodes: int = 10,
-    rnd_weight=None, lr=None, gamma=None, hidden=None, batch_size=None, buffer_size=None,
-    learning_starts=None, train_freq=None, target_update=None, eps_fraction=None, eps_end=None,
-) -> dict:
+@takes(LevelOptions)
+def collect_expert(env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
+                   on_episode: Callable[[float], None], opts: LevelOptions) -> dict:
     """Epsilon-greedy rollouts of the best checkpoint of an online DQN run."""
-    return _rollout("expert", env, steps, seed, recorder, on_episode, coerce(epsilon, float),
-                    coerce(train_steps, int), coerce(eval_every, int), coerce(eval_episodes, int),
-                    dict(rnd_weight=rnd_weight, lr=lr, gamma=gamma, hidden=hidden,
-                         batch_size=batch_size, buffer_size=buffer_size,
-                         learning_starts=learning_starts, train_freq=train_freq,
-                         target_update=target_update, eps_fraction=eps_fraction, eps_end=eps_end))
+    return _rollout("expert", env, steps, seed, recorder, on_episode, opts)
 
 
-def collect_medium(
-    env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
-    on_episode: Callable[[float], None],
-    epsilon: float = 0.05, train_steps: int = 0, eval_every: int = 5000, eval_episodes: int = 10,
-    rnd_weight=None, lr=None, gamma=None, hidden=None, batch_size=None, buffer_size=None,
-    learning_starts=None, train_freq=None, target_update=None, eps_fraction=None, eps_end=None,
-) -> dict:
+@takes(LevelOptions)
+def collect_medium(env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
+                   on_episode: Callable[[float], None], opts: LevelOptions) -> dict:
     """Rollouts of the first checkpoint that scored about half the expert's normalized score."""
-    return _rollout("medium", env, steps, seed, recorder, on_episode, coerce(epsilon, float),
-                    coerce(train_steps, int), coerce(eval_every, int), coerce(eval_episodes, int),
-                    dict(rnd_weight=rnd_weight, lr=lr, gamma=gamma, hidden=hidden,
-                         batch_size=batch_size, buffer_size=buffer_size,
-                         learning_starts=learning_starts, train_freq=train_freq,
-                         target_update=target_update, eps_fraction=eps_fraction, eps_end=eps_end))
+    return _rollout("medium", env, steps, seed, recorder, on_episode, opts)

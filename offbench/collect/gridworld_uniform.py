@@ -14,31 +14,41 @@ from the data (``obs_to_state(observations)``, ``actions``) and also listed in t
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 
+from offbench.collect.options import PolicyOptions, require_range, takes
 from offbench.collect.recorder import EpisodeRecorder
-from offbench.errors import OffbenchError
+from offbench.errors import InvalidInputError
 
 
+@dataclass
+class GridworldOptions(PolicyOptions):
+    coverage: float = 0.65  # share of the valid (state, action) pairs in the dataset
+
+    def __post_init__(self) -> None:
+        require_range("coverage", self.coverage, 0.0, 1.0, open_low=True)
+
+
+@takes(GridworldOptions)
 def collect_gridworld_uniform(
     env: gym.Env,
     steps: int,
     seed: int,
     recorder: EpisodeRecorder,
     on_episode: Callable[[float], None],
-    coverage: float = 0.65,
+    opts: GridworldOptions,
 ) -> dict:
     """Record ``steps`` one-step samples drawn uniformly from a seeded subset of pairs."""
     grid = env.unwrapped
     if not hasattr(grid, "transition_table"):
-        raise OffbenchError(
+        raise InvalidInputError(
             f"policy gridworld-uniform needs a grid world env with a transition table, "
             f"not {env.spec.id if env.spec else env}; use --env offbench/GridWorld-4x8-v0"
         )
-    if not 0.0 < coverage <= 1.0:
-        raise OffbenchError(f"coverage={coverage} is out of range: use 0 < coverage <= 1")
+    coverage = opts.coverage
     next_state, reward, terminal = grid.transition_table()
     rng = np.random.default_rng(seed)
     states = grid.decision_states()

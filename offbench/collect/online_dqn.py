@@ -13,6 +13,12 @@ Distillation"):
     b = ||f(z) - f'(z)||^2 / sigma_b               (f' fixed random net, f trained to match it,
     r_train = r + rnd_weight * b                    sigma_b a running std of the raw bonus)
 
+The learner is the offline DQL agent (:mod:`offbench.agents.dql`: its Q network, target
+network and TD update) and the RND networks are :mod:`offbench.agents.rnd`'s, fed online as
+d3rlpy's ``fit_online`` feeds its offline algorithms. Only what online training adds lives
+here: the replay buffer, the epsilon schedule, the intrinsic reward, and the env-step
+schedule of updates and target copies.
+
 The bonus is computed when a batch is replayed, with the current predictor, so a state stops
 being rewarding as soon as the predictor has learned it. ``terminated`` alone ends the
 bootstrap: a time-limit truncation is not the end of the MDP.
@@ -20,8 +26,6 @@ bootstrap: a time-limit truncation is not the end of the MDP.
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -31,10 +35,25 @@ import numpy as np
 import torch
 from torch import nn
 
+from offbench.agents.base import Batch
+from offbench.agents.dql import DQL
+from offbench.agents.nets import hard_update
+from offbench.agents.rnd import RND
+from offbench.collect.options import PolicyOptions, require_range
+
+# Sizes past these are typos, not experiments: refused before anything is allocated.
+MAX_WIDTH = 4096
+MAX_BATCH = 65_536
+MAX_BUFFER = 100_000_000
+
 
 @dataclass
-class DQNConfig:
-    """Online DQN + RND hyperparameters (one vocabulary with the offline agents)."""
+class DQNConfig(PolicyOptions):
+    """Online DQN + RND hyperparameters (one vocabulary with the offline agents).
+
+    ``train_freq`` and ``target_update`` count env steps, as in rl-baselines3-zoo, whose
+    tuned values these are. Every field is recorded in the dataset's recipe.
+    """
 
     lr: float = 1e-3
     gamma: float = 0.99
@@ -55,6 +74,34 @@ class DQNConfig:
     rnd_out: int = 32
     obs_clip: float = 5.0
 
+    def __post_init__(self) -> None:
+        for name in ("lr", "rnd_lr", "max_grad_norm", "obs_clip"):
+            require_range(name, getattr(self, name), 0.0, 1e6, open_low=True)
+        for name in ("gamma", "eps_start", "eps_end", "eps_fraction"):
+            require_range(name, getattr(self, name), 0.0, 1.0)
+        require_range("rnd_weight", self.rnd_weight, 0.0, 1e6)
+        for name, high in (("hidden", MAX_WIDTH), ("rnd_hidden", MAX_WIDTH),
+                           ("rnd_out", MAX_WIDTH), ("batch_size", MAX_BATCH),
+                           ("buffer_size", MAX_BUFFER), ("train_freq", 1e9),
+                           ("gradient_steps", 1000), ("target_update", 1e12)):
+            require_range(name, getattr(self, name), 1, high)
+        require_range("learning_starts", self.learning_starts, 0, 1e12)
+
+    @classmethod
+    def for_env(cls, env_id: str | None, given: dict[str, Any], rnd_weight: float = 0.0
+                ) -> DQNConfig:
+        """Defaults, then the env's tuned values and ``rnd_weight``, then the user's values."""
+        return cls(**{**ENV_DEFAULTS.get(env_id or "", {}), "rnd_weight": rnd_weight, **given})
+
+    @classmethod
+    def resolve(cls, env_id: str, given: dict[str, Any]) -> DQNConfig:
+        """The ``dqlrnd`` explorer's options: the bonus is on by default."""
+        return cls.for_env(env_id, given, RND_WEIGHTS.get(env_id, 0.1))
+
+    def replay_bytes(self, obs_bytes: int, steps: int) -> int:
+        """Memory the replay buffer can fill in ``steps`` env steps."""
+        return min(self.buffer_size, steps) * (2 * obs_bytes + 16)
+
 
 # Starting points adapted from rl-baselines3-zoo's tuned DQN hyperparameters
 # (hyperparams/dqn.yml), scaled to one gradient step per `train_freq` env steps.
@@ -69,33 +116,44 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
                        learning_starts=1_000, train_freq=2, target_update=250,
                        eps_fraction=0.12, eps_end=0.05),
 }
+# The explorer's RND weight per env when the caller gives none: the bonus is scaled to unit
+# std, so it is comparable to one step of env reward.
+RND_WEIGHTS = {"CartPole-v1": 0.1, "MountainCar-v0": 1.0, "Acrobot-v1": 0.1}
+
+# The agent never copies its target on its own (the copy follows env steps, below).
+_NO_OWN_COPY = 2**62
 
 
-def make_config(env_id: str | None, overrides: dict[str, Any]) -> DQNConfig:
-    """Defaults, then the env's tuned values, then the caller's overrides (types coerced)."""
-    values = dict(ENV_DEFAULTS.get(env_id or "", {}))
-    fields = {f.name: f for f in dataclasses.fields(DQNConfig)}
-    for key, value in overrides.items():
-        if key not in fields:
-            continue
-        values[key] = coerce(value, type(getattr(DQNConfig(), key)))
-    return DQNConfig(**values)
+def dql_agent(cfg: DQNConfig, obs_dim: int, num_actions: int) -> DQL:
+    """The offline DQL agent with the online learner's settings.
+
+    Its optimizer is torch's default (for-loop) Adam with the gradient clipped to
+    ``max_grad_norm`` before each step: the standard datasets were collected with exactly
+    this, and the fused Adam of :func:`offbench.agents.nets.adam` rounds differently in
+    the last bit, which would change every collected transition after the first update.
+    """
+    config = DQL.Config(gamma=cfg.gamma, lr=cfg.lr, hidden=(cfg.hidden, cfg.hidden),
+                        huber=True, target_update="hard", target_every=_NO_OWN_COPY)
+    agent = DQL(config, obs_dim, num_actions)
+    agent.q_opt = clipped_adam(agent.q.parameters(), cfg.lr, cfg.max_grad_norm)
+    return agent
 
 
-def coerce(value: Any, kind: type) -> Any:
-    """Convert a CLI string ('1e-3', '50000', 'true') to the type of a default."""
-    if not isinstance(value, str):
-        return kind(value)
-    if kind is bool:
-        return value.strip().lower() in ("1", "true", "yes", "on")
-    if kind is int:
-        return int(float(value))
-    return kind(value)
+def clipped_adam(params, lr: float, max_norm: float | None = None) -> torch.optim.Adam:
+    """torch's Adam; with ``max_norm``, the gradient's norm is clipped just before each step."""
+    params = list(params)
+    opt = torch.optim.Adam(params, lr=lr)
+    if max_norm is not None:
+        def clip(*_: Any) -> None:
+            nn.utils.clip_grad_norm_(params, max_norm)
+
+        opt.register_step_pre_hook(clip)
+    return opt
 
 
-def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                         nn.Linear(hidden, out))
+def greedy(agent: DQL, obs: np.ndarray) -> int:
+    """argmax_a Q(s, a) for one observation."""
+    return int(agent.act(np.asarray(obs, np.float32).reshape(1, -1))[0])
 
 
 class RunningMeanStd:
@@ -119,38 +177,40 @@ class RunningMeanStd:
         return np.sqrt(self.var) + 1e-8
 
 
-class RND(nn.Module):
-    """Observation-only RND novelty bonus: high on states the predictor has not been fit to."""
+class NoveltyBonus:
+    """The explorer's intrinsic reward b: an RND pair (agents.rnd) on normalized observations.
+
+    The normalization (running statistics, clipped) and the bonus's scale (the squared
+    error's mean over the output, divided by its running std) are the online explorer's
+    own; the offline distance :meth:`RND.forward` is a norm on a fixed normalizer.
+    """
 
     def __init__(self, obs_dim: int, hidden: int = 64, out: int = 32, lr: float = 1e-3,
                  clip: float = 5.0) -> None:
-        super().__init__()
-        self.target = mlp(obs_dim, hidden, out)
-        self.predictor = mlp(obs_dim, hidden, out)
-        self.target.requires_grad_(False)
-        self.opt = torch.optim.Adam(self.predictor.parameters(), lr=lr)
+        self.rnd = RND(obs_dim, (hidden, hidden), out)
+        self.opt = clipped_adam(self.rnd.predictor.parameters(), lr)
         self.obs_rms = RunningMeanStd((obs_dim,))
         self.bonus_rms = RunningMeanStd()
         self.clip = clip
 
-    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+    def _normalize(self, obs: torch.Tensor) -> torch.Tensor:
         mean = torch.as_tensor(self.obs_rms.mean, dtype=torch.float32)
         std = torch.as_tensor(self.obs_rms.std, dtype=torch.float32)
         return ((obs - mean) / std).clamp(-self.clip, self.clip)
 
-    def raw_error(self, obs: torch.Tensor) -> torch.Tensor:
-        z = self.normalize(obs)
-        return (self.predictor(z) - self.target(z)).pow(2).mean(1)
+    def _raw(self, obs: torch.Tensor) -> torch.Tensor:
+        z = self._normalize(obs)
+        return (self.rnd.predictor(z) - self.rnd.target(z)).pow(2).mean(1)
 
     @torch.no_grad()
-    def bonus(self, obs: np.ndarray | torch.Tensor) -> np.ndarray:
+    def __call__(self, obs: np.ndarray | torch.Tensor) -> np.ndarray:
         """The scaled bonus b for a batch of raw observations, without training."""
-        err = self.raw_error(torch.as_tensor(np.asarray(obs), dtype=torch.float32))
+        err = self._raw(torch.as_tensor(np.asarray(obs), dtype=torch.float32))
         return (err / float(self.bonus_rms.std)).numpy()
 
     def train_step(self, obs: torch.Tensor) -> torch.Tensor:
         """Fit the predictor on ``obs`` and return their scaled bonus (detached)."""
-        err = self.raw_error(obs)
+        err = self._raw(obs)
         self.opt.zero_grad(set_to_none=True)
         err.mean().backward()
         self.opt.step()
@@ -177,58 +237,46 @@ class Replay:
         self.pos = (i + 1) % self.size
         self.full = self.full or self.pos == 0
 
-    def sample(self, rng: np.random.Generator, n: int) -> tuple[torch.Tensor, ...]:
+    def sample(self, rng: np.random.Generator, n: int) -> Batch:
         idx = rng.integers(0, self.size if self.full else self.pos, size=n)
-        return tuple(torch.from_numpy(a[idx]) for a in
-                     (self.obs, self.actions, self.rewards, self.next_obs, self.terms))
+        return Batch(*(torch.from_numpy(a[idx]) for a in
+                       (self.obs, self.actions, self.rewards, self.next_obs, self.terms)))
 
 
 class OnlineDQN:
-    """A DQN learner that drives an env step by step; ``run`` is the whole online loop."""
+    """The offline DQL agent trained online: ``run`` is the whole loop."""
 
     def __init__(self, obs_dim: int, num_actions: int, cfg: DQNConfig, seed: int) -> None:
         # One thread: on a shared 2-core machine a second thread makes small nets slower.
         torch.set_num_threads(1)
-        torch.manual_seed(seed)
+        torch.manual_seed(seed)  # the Q net's init, then the RND pair's
         self.cfg, self.num_actions = cfg, num_actions
-        self.q = mlp(obs_dim, cfg.hidden, num_actions)
-        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
-        self.rnd = RND(obs_dim, cfg.rnd_hidden, cfg.rnd_out, cfg.rnd_lr, cfg.obs_clip)
+        self.agent = dql_agent(cfg, obs_dim, num_actions)
+        self.bonus = NoveltyBonus(obs_dim, cfg.rnd_hidden, cfg.rnd_out, cfg.rnd_lr,
+                                  cfg.obs_clip)
         self.rng = np.random.default_rng(seed)
         self.replay = Replay(cfg.buffer_size, (obs_dim,))
-        self.updates = 0
+
+    @property
+    def updates(self) -> int:
+        return self.agent.updates_done
 
     def epsilon(self, step: int, total: int) -> float:
         frac = min(1.0, step / max(1.0, self.cfg.eps_fraction * total))
         return self.cfg.eps_start + frac * (self.cfg.eps_end - self.cfg.eps_start)
 
-    @torch.no_grad()
-    def greedy(self, obs: np.ndarray) -> np.ndarray:
-        q = self.q(torch.as_tensor(np.asarray(obs, np.float32).reshape(-1, self.q[0].in_features)))
-        return q.argmax(1).numpy()
-
     def act(self, obs: np.ndarray, eps: float) -> int:
         if self.rng.random() < eps:
             return int(self.rng.integers(self.num_actions))
-        return int(self.greedy(obs)[0])
+        return greedy(self.agent, obs)
 
-    def update(self) -> dict[str, float]:
-        """One gradient step on a replayed batch (and one RND predictor step)."""
-        cfg = self.cfg
-        obs, act, rew, next_obs, term = self.replay.sample(self.rng, cfg.batch_size)
-        if cfg.rnd_weight > 0:
-            rew = rew + cfg.rnd_weight * self.rnd.train_step(next_obs)
-        with torch.no_grad():
-            y = rew + cfg.gamma * (1.0 - term) * self.q_target(next_obs).max(1).values
-        q = self.q(obs).gather(1, act[:, None]).squeeze(1)
-        loss = nn.functional.smooth_l1_loss(q, y)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(self.q.parameters(), cfg.max_grad_norm)
-        self.opt.step()
-        self.updates += 1
-        return {"loss": loss.item()}
+    def update(self) -> dict[str, Any]:
+        """One DQL update on a replayed batch whose rewards carry the bonus."""
+        batch = self.replay.sample(self.rng, self.cfg.batch_size)
+        if self.cfg.rnd_weight > 0:
+            bonus = self.bonus.train_step(batch.next_obs)
+            batch = batch._replace(rewards=batch.rewards + self.cfg.rnd_weight * bonus)
+        return self.agent.update(batch)
 
     def run(
         self,
@@ -259,7 +307,7 @@ class OnlineDQN:
                 on_transition(action, reward, next_obs, term, trunc)
             self.replay.add(obs, action, reward, next_obs, float(term))
             if cfg.rnd_weight > 0:
-                self.rnd.obs_rms.update(next_obs)
+                self.bonus.obs_rms.update(next_obs)
             ep_return += float(reward)
             obs = next_obs
             if term or trunc:
@@ -269,31 +317,16 @@ class OnlineDQN:
                 obs, _ = env.reset()
                 if on_reset and t + 1 < steps:
                     on_reset(obs)
-            if t + 1 >= cfg.learning_starts and (t + 1) % cfg.train_freq == 0:
-                for _ in range(cfg.gradient_steps):
-                    self.update()
-            if (t + 1) % cfg.target_update == 0:
-                self.q_target.load_state_dict(self.q.state_dict())
+            self._learn(t + 1)
             if on_step and on_step(t + 1):
                 break
 
-
-def evaluate(
-    policy: Callable[[np.ndarray], np.ndarray], env_spec, episodes: int, seed: int
-) -> np.ndarray:
-    """Returns of ``episodes`` greedy episodes run in lockstep on seeded copies of the env."""
-    envs = [gym.make(env_spec) for _ in range(episodes)]
-    obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]).astype(np.float32)
-    returns = np.zeros(episodes)
-    live = np.ones(episodes, dtype=bool)
-    while live.any():
-        idx = np.flatnonzero(live)
-        actions = policy(obs[idx])
-        for j, a in zip(idx, actions, strict=True):
-            o, r, term, trunc, _ = envs[j].step(int(a))
-            returns[j] += float(r)
-            obs[j] = o
-            live[j] = not (term or trunc)
-    for e in envs:
-        e.close()
-    return returns
+    def _learn(self, done: int) -> None:
+        """The env-step schedule: updates every ``train_freq`` steps once ``learning_starts``
+        have been taken, and a copy into Q_hat every ``target_update`` steps."""
+        cfg = self.cfg
+        if done >= cfg.learning_starts and done % cfg.train_freq == 0:
+            for _ in range(cfg.gradient_steps):
+                self.update()
+        if done % cfg.target_update == 0:
+            hard_update(self.agent.q_target, self.agent.q)

@@ -6,15 +6,18 @@ from collections.abc import Callable
 
 import gymnasium as gym
 
+from offbench.collect.options import NoOptions, takes
 from offbench.collect.recorder import EpisodeRecorder
 
 
+@takes(NoOptions)
 def random_policy(
     env: gym.Env,
     steps: int,
     seed: int,
     recorder: EpisodeRecorder,
     on_episode: Callable[[float], None],
+    opts: NoOptions,
 ) -> dict:
     """Uniform random actions; the D4RL-style ``random`` quality level."""
     env.action_space.seed(seed)
