@@ -50,7 +50,7 @@ def ours(episodes: int, per_eval: int = 10, seeds: int = 1) -> tuple[float, floa
         torch.manual_seed(0)
         agent = cls(configs[0], 4, 2)
     else:
-        agent, _ = stacked_agent(cls, configs, 4, 2)
+        agent = stacked_agent(cls, configs, 4, 2).agent
     balance(agent, seeds)
     envs = make_eval_env("CartPole-v1", per_eval * seeds)
     base = [1_000_000 + 1000 * s for s in range(seeds)]

@@ -94,7 +94,7 @@ def warm_agent(algo: str, data: Transitions, warmup: int, seeds: int = 1):
         agent, gen = cls(cfg, OBS, ACTIONS), torch.Generator().manual_seed(0)
     else:
         configs = [_config(algo, s)[1] for s in range(seeds)]
-        agent, _ = stacked_agent(cls, configs, OBS, ACTIONS)
+        agent = stacked_agent(cls, configs, OBS, ACTIONS).agent
         gen = [torch.Generator().manual_seed(s) for s in range(seeds)]
     if callable(getattr(agent, "pretrain", None)):
         agent.pretrain(data, gen)

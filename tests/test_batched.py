@@ -13,9 +13,11 @@ from offbench.agents import get_algo, make_config
 from offbench.agents.batched import split_state, stack_states, stacked_agent
 from offbench.cli import app
 from offbench.errors import OffbenchError
-from offbench.train import loop, run_seeds
-from offbench.train.loop import plan_workers, train, train_stacked
+from offbench.train import run_seeds, seeds
+from offbench.train.loop import train, train_stacked
+from offbench.train.protocol import RunProtocol
 from offbench.train.runs import load_checkpoint, read_json, read_jsonl, run_path
+from offbench.train.seeds import plan_workers
 from tests._agent_fixtures import ToyAgent, cartpole_dataset, install_cartpole, tiny_batch_source
 
 SMALL = {"hidden": (32, 32), "batch_size": 32, "num_updates": 60, "eval_every": 30,
@@ -34,16 +36,9 @@ def _cfg(algo, **kw):
 
 
 def _assert_same_run(a, b):
-    """Same metrics (to float tolerance) and the same evaluation returns."""
-    ma, mb = read_jsonl(a / "metrics.jsonl"), read_jsonl(b / "metrics.jsonl")
-    assert [m["update"] for m in ma] == [m["update"] for m in mb]
-    for x, y in zip(ma, mb, strict=True):
-        assert x.keys() == y.keys()
-        for k in x:
-            if k != "phase":
-                assert x[k] == pytest.approx(y[k], rel=1e-4, abs=1e-6), k
-    ea, eb = read_jsonl(a / "evals.jsonl"), read_jsonl(b / "evals.jsonl")
-    assert [e["returns"] for e in ea] == [e["returns"] for e in eb]
+    """The same metrics and evaluations, bit for bit: a seed's run is its own."""
+    for name in ("metrics.jsonl", "evals.jsonl"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
 @pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc"])
@@ -84,7 +79,8 @@ def test_split_and_stack_are_inverse(cartpole):
     cls = get_algo("diql")
     configs = [make_config(cls, {"seed": s, "hidden": (8,), "batch_size": 16, "rnd_updates": 3,
                                  "rnd_hidden": (8,), "alpha_norm": "dataset"}) for s in (0, 1)]
-    agent, template = stacked_agent(cls, configs, 4, 3)
+    stack = stacked_agent(cls, configs, 4, 3)
+    agent, template = stack.agent, stack.template
     gens = [torch.Generator().manual_seed(s) for s in (0, 1)]
     agent.pretrain(data, gens)
     agent.update(data.sample(16, gens))
@@ -138,14 +134,14 @@ def test_seeds_at_different_checkpoints_resume_in_groups(tmp_path):
     dataset_id = install_cartpole(steps=1500)
     over = {k: v for k, v in SMALL.items() if not k.startswith("rnd")}
     run_seeds("dql", dataset_id, [0, 1, 2], tmp_path / "ref", over, quiet=True,
-              workers=1, batch_seeds=True)
+              workers=1, stack_seeds=True)
     out = tmp_path / "mixed"
     # seed 0 complete, seed 1 stopped at its checkpoint at update 30, seed 2 never started
     run_seeds("dql", dataset_id, [0], out, over, quiet=True, workers=1)
     run_seeds("dql", dataset_id, [1], out, {**over, "num_updates": 30}, quiet=True, workers=1)
     (run_path(out, dataset_id, "dql", 1) / "summary.json").unlink()
     got = run_seeds("dql", dataset_id, [0, 1, 2], out, over, resume=True, quiet=True,
-                    workers=1, batch_seeds=True)
+                    workers=1, stack_seeds=True)
     assert [s["seed"] for s in got] == [0, 1, 2]
     assert got[1]["resumed_from"] == 30 and got[2]["resumed_from"] is None
     for s in (0, 1, 2):
@@ -157,9 +153,9 @@ def test_worker_processes_write_the_same_runs(tmp_path):
     dataset_id = install_cartpole(steps=1500)
     over = {k: v for k, v in SMALL.items() if not k.startswith("rnd")}
     one = run_seeds("cql", dataset_id, [0, 1, 2], tmp_path / "one", over, quiet=True,
-                    workers=1, batch_seeds=False)
+                    workers=1, stack_seeds=False)
     two = run_seeds("cql", dataset_id, [0, 1, 2], tmp_path / "two", over, quiet=True,
-                    workers=2, batch_seeds=True)
+                    workers=2, stack_seeds=True)
     assert [s["seed"] for s in two] == [0, 1, 2]
     assert [s["stacked_seeds"] for s in two] == [2, 1, 2]  # seeds 0, 2 in one worker
     assert [s["final_return"] for s in one] == [s["final_return"] for s in two]
@@ -170,25 +166,26 @@ def test_worker_processes_write_the_same_runs(tmp_path):
 
 
 def test_plan_workers(monkeypatch):
-    monkeypatch.setattr(loop, "available_cores", lambda: 2)
-    assert plan_workers(5, 20_000, batchable=True) == (2, True)
-    assert plan_workers(5, 100, batchable=True) == (1, True)  # start-up would cost more
-    assert plan_workers(1, 10**6, batchable=True) == (1, True)
-    assert plan_workers(5, 20_000, batchable=False) == (2, False)
-    assert plan_workers(3, 100, True, workers=8, batch_seeds=False) == (3, False)
+    monkeypatch.setattr(seeds, "available_cores", lambda: 2)
+    assert plan_workers(5, 20_000, can_stack=True) == (2, True)
+    assert plan_workers(5, 100, can_stack=True) == (1, True)  # start-up would cost more
+    assert plan_workers(1, 10**6, can_stack=True) == (1, True)
+    assert plan_workers(5, 20_000, can_stack=False) == (2, False)
+    assert plan_workers(3, 100, True, workers=8, stack_seeds=False) == (3, False)
     with pytest.raises(OffbenchError, match="cannot stack seeds"):
-        plan_workers(5, 100, batchable=False, batch_seeds=True)
+        plan_workers(5, 100, can_stack=False, stack_seeds=True)
     with pytest.raises(OffbenchError, match="--workers must be a positive integer"):
         plan_workers(5, 100, True, workers=0)
 
 
 def test_external_agent_trains_one_seed_at_a_time(cartpole, tmp_path):
     cfgs = [ToyAgent.Config(seed=s, num_updates=20, eval_every=10) for s in (0, 1)]
-    with pytest.raises(OffbenchError, match="cannot train stacked seeds"):
+    with pytest.raises(ValueError, match="cannot stack 2 seeds"):
         train_stacked(ToyAgent, cartpole, cfgs, [tmp_path / "a", tmp_path / "b"], quiet=True)
     # the path run_seeds takes for it: one plain run per seed
     path = "tests._agent_fixtures:ToyAgent"
-    got = loop._train_seeds(path, cartpole, cfgs[0], [0, 1], tmp_path, batch_seeds=False,
+    got = seeds._train_seeds(path, cartpole, cfgs[0], RunProtocol(20, 10, 10, 100), [0, 1],
+                             tmp_path, stack_seeds=False,
                             resume=False, overwrite=False, quiet=True)
     assert [s["stacked_seeds"] for s in got] == [1, 1]
 
@@ -199,7 +196,7 @@ def test_eval_cli_flags(tmp_path):
     base = ["eval", "--algo", "bc", "--dataset", dataset_id, "--seeds", "0-1", "--steps", "40",
             "--eval-every", "20", "--eval-episodes", "2", "--set", "hidden=16",
             "--set", "batch_size=32", "--quiet", "--out", str(tmp_path / "r")]
-    r = runner.invoke(app, [*base, "--workers", "1", "--batch-seeds"])
+    r = runner.invoke(app, [*base, "--workers", "1", "--stack-seeds", "on"])
     assert r.exit_code == 0, r.output
     assert read_json(run_path(tmp_path / "r", dataset_id, "bc", 1) / "summary.json")[
         "stacked_seeds"] == 2
@@ -209,11 +206,11 @@ def test_eval_cli_flags(tmp_path):
 
 
 def test_only_a_class_that_says_so_itself_is_stacked():
-    from offbench.agents.batched import is_batchable
+    from offbench.agents.batched import stackable
     from offbench.agents.dql import DQL
 
     class MyDQL(DQL):  # a user's variant: its update may reduce over dim 1
         pass
 
-    assert is_batchable(DQL) and not is_batchable(MyDQL) and not is_batchable(ToyAgent)
-    assert plan_workers(2, 10, batchable=is_batchable(MyDQL)) == (1, False)
+    assert stackable(DQL) and not stackable(MyDQL) and not stackable(ToyAgent)
+    assert plan_workers(2, 10, can_stack=stackable(MyDQL)) == (1, False)

@@ -32,10 +32,10 @@ def _cfg(algo="dql", **kw):
 def test_run_directory_holds_every_record(cartpole, tmp_path):
     run = tmp_path / "run"
     summary = train("dql", cartpole, _cfg(), run, quiet=True)
-    assert sorted(p.name for p in run.iterdir()) == [
+    assert sorted(p.name for p in run.iterdir() if p.name != ".lock") == [
         "checkpoint.pt", "config.json", "evals.jsonl", "metrics.jsonl", "summary.json"]
     config = json.loads((run / "config.json").read_text())
-    assert config["algo"] == "dql" and config["config"]["num_updates"] == 200
+    assert config["algo"] == "dql" and config["protocol"]["num_updates"] == 200
     assert config["dataset"]["id"] == cartpole.id and config["dataset"]["env_id"] == "CartPole-v1"
     assert "offbench_version" in config and "git_commit" in config
     assert config["protocol"]["eval_seed"] == eval_seed(0)
@@ -176,13 +176,13 @@ def test_non_discrete_action_space_is_refused(cartpole, tmp_path):
 def test_nan_rewards_are_refused(cartpole, tmp_path):
     rewards = cartpole.rewards.copy()
     rewards[5] = np.nan
-    with pytest.raises(OffbenchError, match="NaN or infinite rewards"):
+    with pytest.raises(OffbenchError, match="rewards contain NaN or inf"):
         train("dql", dataclasses.replace(cartpole, rewards=rewards), _cfg(), tmp_path / "r")
 
 
 def test_divergence_is_one_clear_error(cartpole, tmp_path):
     with pytest.raises(OffbenchError, match="diverged at update"):
-        train("dql", cartpole, _cfg(lr=1e6, gamma=1.5), tmp_path / "r", quiet=True)
+        train("dql", cartpole, _cfg(lr=1e6, gamma=1.0), tmp_path / "r", quiet=True)
 
 
 def test_unwritable_run_dir_is_refused(cartpole, tmp_path):

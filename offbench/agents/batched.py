@@ -1,11 +1,21 @@
 """Many seeds of one agent as one stacked model, and back to one state per seed.
 
-A batchable agent built with ``num_seeds=S`` holds ``(S, ...)``-stacked weights and
+A stackable agent built with ``stack_size=S`` holds ``(S, ...)``-stacked weights and
 optimizer moments. :func:`stacked_agent` initializes it so that slice i equals the agent
 seed i would get alone (each built under ``torch.manual_seed(seed_i)``), and
 :func:`split_state` / :func:`stack_states` convert between the stacked state and the
 per-seed states a one-seed agent reads: run directories and checkpoints stay one per
-seed, and a seed can be resumed batched or alone.
+seed, and a seed can be resumed in any stack.
+
+The train loop only ever sees a stack: one seed of a stackable agent is a stack of one,
+and an agent that cannot stack is wrapped (:class:`StackOfOne`).
+
+A seed's numbers never depend on the stack it is in (1, 2, 4 or 5 seeds give the same
+bits). Two CPU kernels would break that, so a stack avoids them (:func:`_seedwise`):
+fused Adam runs vector code over whole vector lanes and scalar code over the tail, so a
+small per-seed tensor (a 2-action bias) got vector or scalar maths depending on how many
+seeds sat next to it; and ``bmm`` with one output column (a V head) takes another kernel
+for a batch of one than for several.
 
 A tensor is per seed when it has one more dim than the same entry of a one-seed agent's
 state; otherwise (step counters, dataset normalizers, hyperparameters) it is shared.
@@ -15,19 +25,26 @@ Entries the template lacks (optimizer moments before the first step) are per see
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import torch
 from torch import Tensor
 
+# Per-seed tensors whose size is a multiple of this are split at vector-lane boundaries
+# by any CPU (AVX-512 is 16 floats; 64 leaves room for unrolled loops).
+_LANES = 64
 
-def is_batchable(agent_cls: type) -> bool:
-    """Whether ``agent_cls(config, obs_dim, num_actions, num_seeds=S)`` is supported.
 
-    Only a class's own ``batchable = True`` counts: a subclass that rewrites ``update``
-    may reduce over the wrong dim, so inheriting the promise would be unsafe.
+def stackable(agent_cls: type) -> bool:
+    """Whether ``agent_cls(config, obs_dim, num_actions, stack_size=S)`` is supported.
+
+    The algorithm spec's rule: only a class's own ``stackable = True`` counts, since a
+    subclass that rewrites ``update`` may reduce over the wrong dim.
     """
-    return bool(vars(agent_cls).get("batchable", False))
+    from offbench.agents.registry import own_stackable
+
+    return own_stackable(agent_cls)
 
 
 def _get(ref: Any, key: Any) -> Any:
@@ -48,7 +65,7 @@ def _map(batched: Any, single: Any, fn) -> Any:
     return batched
 
 
-def split_state(state: dict[str, Any], template: dict[str, Any], num_seeds: int
+def split_state(state: dict[str, Any], template: dict[str, Any], stack_size: int
                 ) -> list[dict[str, Any]]:
     """A stacked agent's ``state_dict`` as one state per seed (each loadable alone)."""
     def part(i: int):
@@ -57,7 +74,7 @@ def split_state(state: dict[str, Any], template: dict[str, Any], num_seeds: int
             return b[i].clone() if per_seed else b.clone()
         return _map(state, template, fn)
 
-    return [part(i) for i in range(num_seeds)]
+    return [part(i) for i in range(stack_size)]
 
 
 def stack_states(states: list[dict[str, Any]], template_stacked: dict[str, Any]
@@ -78,17 +95,123 @@ def stack_states(states: list[dict[str, Any]], template_stacked: dict[str, Any]
     return walk(states, template_stacked)
 
 
-def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions: int
-                  ) -> tuple[Any, dict[str, Any]]:
+class StackOfOne:
+    """A one-seed agent seen through the stacked interface: a leading seed dim of 1."""
+
+    def __init__(self, agent: Any) -> None:
+        self.agent = agent
+        self.config = agent.config
+        if callable(getattr(agent, "pretrain", None)):
+            self.pretrain = lambda data, generators: agent.pretrain(data, generators[0])
+
+    def update(self, batch) -> dict[str, Any]:
+        metrics = self.agent.update(type(batch)(*[x[0] for x in batch]))
+        return {k: torch.as_tensor(v).reshape(1) for k, v in metrics.items()}
+
+    def act(self, obs) -> Tensor:
+        return torch.as_tensor(self.agent.act(obs[0])).unsqueeze(0)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.agent.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state)
+
+
+class Stack:
+    """The stacked agent the loop trains, with the per-seed states it checkpoints."""
+
+    def __init__(self, agent: Any, template: dict[str, Any] | None, size: int) -> None:
+        self.agent, self.template, self.size = agent, template, size
+
+    def seed_states(self) -> list[dict[str, Any]]:
+        if self.template is None:
+            return [self.agent.state_dict()]
+        return split_state(self.agent.state_dict(), self.template, self.size)
+
+    def load_seed_states(self, states: list[dict[str, Any]]) -> None:
+        if self.template is None:
+            self.agent.load_state_dict(states[0])
+        else:
+            self.agent.load_state_dict(stack_states(states, self.agent.state_dict()))
+
+
+def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions: int) -> Stack:
     """An agent training ``len(configs)`` seeds at once, seed i initialized exactly as alone.
 
-    Returns the agent and a one-seed state (the template :func:`split_state` needs).
     ``configs`` differ only in ``seed``; the stacked agent keeps the first as its config.
+    An agent that cannot stack trains one seed, wrapped as a stack of one.
     """
+    if not stackable(agent_cls):
+        if len(configs) != 1:
+            raise ValueError(f"{agent_cls.__name__} cannot stack {len(configs)} seeds")
+        torch.manual_seed(configs[0].seed)
+        return Stack(StackOfOne(agent_cls(configs[0], obs_dim, num_actions)), None, 1)
     singles = []
     for cfg in configs:
         torch.manual_seed(cfg.seed)
         singles.append(agent_cls(cfg, obs_dim, num_actions).state_dict())
-    agent = agent_cls(configs[0], obs_dim, num_actions, num_seeds=len(configs))
+    agent = agent_cls(configs[0], obs_dim, num_actions, stack_size=len(configs))
     agent.load_state_dict(stack_states(singles, agent.state_dict()))
-    return agent, singles[0]
+    _seedwise(agent, len(configs))
+    return Stack(agent, singles[0], len(configs))
+
+
+def _seedwise(agent: Any, size: int) -> None:
+    """Make the stacked agent's kernels see each seed as it would see it alone.
+
+    Belongs in ``agents/nets.py`` (StackedLinear and FusedAdam); kept here until it moves.
+    """
+    from offbench.agents.nets import StackedLinear
+
+    for part in vars(agent).values():
+        if isinstance(part, torch.optim.Optimizer) and _fusable(part):
+            part.step = functools.partial(_seedwise_adam_step, part, size)
+        elif isinstance(part, torch.nn.Module):
+            for m in part.modules():
+                if isinstance(m, StackedLinear) and m.weight.shape[1] == 1:
+                    m.forward = functools.partial(_column_forward, m)
+
+
+def _column_forward(layer: Any, x: Tensor) -> Tensor:
+    """A one-output stacked layer as one ``addmm`` per seed (what ``nn.Linear`` runs)."""
+    return torch.stack([torch.addmm(layer.bias[i], x[i], layer.weight[i].T)
+                        for i in range(x.shape[0])])
+
+
+def _fusable(opt: torch.optim.Optimizer) -> bool:
+    group = opt.param_groups[0]
+    return (isinstance(opt, torch.optim.Adam) and len(opt.param_groups) == 1
+            and bool(group.get("fused")) and not group["amsgrad"] and not group["maximize"]
+            and group["weight_decay"] == 0 and not torch.is_tensor(group["lr"]))
+
+
+def _seedwise_adam_step(opt: torch.optim.Adam, size: int, closure=None) -> None:
+    """Adam's fused kernel (Adam's own state and maths), per-seed slices for small tensors."""
+    group = opt.param_groups[0]
+    lists: tuple[list[Tensor], ...] = ([], [], [], [], [])
+    steps = []
+    for p in group["params"]:
+        if p.grad is None:
+            continue
+        st = opt.state[p]
+        if not st:  # what Adam's lazy init makes for a fused group
+            st["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        steps.append(st["step"])
+        parts = (p, p.grad, st["exp_avg"], st["exp_avg_sq"])
+        split = p.dim() > 0 and p.shape[0] == size and p[0].numel() % _LANES != 0
+        for i in range(size) if split else (None,):
+            for lst, t in zip(lists, parts, strict=False):
+                lst.append(t if i is None else t[i])
+            lists[4].append(st["step"])
+    if not steps:
+        return
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    torch._fused_adam_(
+        lists[0], lists[1], lists[2], lists[3], [], lists[4], amsgrad=False, lr=group["lr"],
+        beta1=beta1, beta2=beta2, weight_decay=0.0, eps=group["eps"], maximize=False,
+        grad_scale=None, found_inf=None,
+    )

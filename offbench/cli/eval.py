@@ -13,8 +13,9 @@ from offbench.agents.config import AgentConfig
 from offbench.cli import app
 from offbench.cli._common import console, fail, print_json
 from offbench.train import DEFAULT_DATASET, parse_seeds
+from offbench.train.protocol import RunProtocol
 
-_DEFAULTS = {o["name"]: o["default"] for o in config_options(AgentConfig)}
+_DEFAULTS = RunProtocol()
 _SHARED = "; ".join(f"{o['name']}: {o['help']}" for o in config_options(AgentConfig))
 
 
@@ -27,6 +28,15 @@ def parse_sets(pairs: list[str]) -> dict[str, str]:
             fail(f"--set {pair!r}: expected key=value, e.g. --set lr=1e-3")
         out[key.strip()] = value
     return out
+
+
+def _on_off(flag: str, value: str | None) -> bool | None:
+    if value is None:
+        return None
+    low = value.strip().lower()
+    if low not in ("on", "off"):
+        fail(f"{flag} {value!r}: expected on or off")
+    return low == "on"
 
 
 def _fmt(x, spec: str = ".1f") -> str:
@@ -54,57 +64,49 @@ def _list_options(algo: str) -> None:
     console.print(table)
 
 
+_Count = int | None
+_Workers = Annotated[_Count, typer.Option(
+    "--workers", help="Worker processes (one torch thread each) to spread the seeds over "
+    "(default: one per CPU core when the budget is large enough to pay for their start-up, "
+    "else 1).")]
+_StackSeeds = Annotated[str | None, typer.Option(
+    "--stack-seeds", help="on: train each worker's seeds as one stacked model; off: one model "
+    "per seed. Either way a seed's numbers are the same (default: on for agents that can "
+    "stack).")]
+_Sets = Annotated[list[str] | None, typer.Option(
+    "--set", help=f"Agent option key=value (repeatable). Shared: {_SHARED}. Per-algorithm "
+    "options: --list-options.")]
+_Steps = Annotated[_Count, typer.Option(
+    "--steps", help=f"Gradient updates per run (num_updates; default {_DEFAULTS.num_updates}).")]
+_EvalEvery = Annotated[_Count, typer.Option(
+    "--eval-every", help=f"Evaluate and checkpoint every K updates (default "
+    f"{_DEFAULTS.eval_every}).")]
+_EvalEpisodes = Annotated[_Count, typer.Option(
+    "--eval-episodes", help=f"Greedy episodes per evaluation (default "
+    f"{_DEFAULTS.eval_episodes}).")]
+
+
 @app.command("eval")
 def eval_cmd(
-    algo: Annotated[
-        str,
-        typer.Option("--algo", help=f"Algorithm: {', '.join(ALGOS)}, a plugin name, or "
-                     "package.module:Class for your own agent."),
-    ],
-    dataset: Annotated[
-        str, typer.Option("--dataset", help="Dataset id to train on (default: the embedded "
-                          "CartPole dataset).")
-    ] = DEFAULT_DATASET,
-    seeds: Annotated[
-        str, typer.Option("--seeds", help="Seeds, one run each: 0-4, 0,2,5 or 1-3,7.")
-    ] = "0-4",
-    steps: Annotated[
-        int | None, typer.Option("--steps", help="Gradient updates per run (num_updates; "
-                                 f"default {_DEFAULTS['num_updates']}).")
-    ] = None,
-    eval_every: Annotated[
-        int | None, typer.Option("--eval-every", help="Evaluate and checkpoint every K updates "
-                                 f"(default {_DEFAULTS['eval_every']}).")
-    ] = None,
-    eval_episodes: Annotated[
-        int | None, typer.Option("--eval-episodes", help="Greedy episodes per evaluation "
-                                 f"(default {_DEFAULTS['eval_episodes']}).")
-    ] = None,
+    algo: Annotated[str, typer.Option("--algo", help=f"Algorithm: {', '.join(ALGOS)}, a plugin "
+                                      "name, or package.module:Class for your own agent.")],
+    dataset: Annotated[str, typer.Option("--dataset", help="Dataset id to train on (default: "
+                                         "the embedded CartPole dataset).")] = DEFAULT_DATASET,
+    seeds: Annotated[str, typer.Option("--seeds", help="Seeds, one run each: 0-4, 0,2,5 or "
+                                       "1-3,7.")] = "0-4",
+    steps: _Steps = None,
+    eval_every: _EvalEvery = None,
+    eval_episodes: _EvalEpisodes = None,
     out: Annotated[str, typer.Option("--out", help="Folder for run directories.")] = "runs",
-    resume: Annotated[
-        bool, typer.Option("--resume", help="Continue interrupted runs from their last checkpoint.")
-    ] = False,
-    overwrite: Annotated[
-        bool, typer.Option("--overwrite", help="Replace existing runs of the same seeds.")
-    ] = False,
-    set_: Annotated[
-        list[str] | None,
-        typer.Option("--set", help=f"Agent option key=value (repeatable). Shared: {_SHARED}. "
-                     "Per-algorithm options: --list-options."),
-    ] = None,
-    list_options: Annotated[
-        bool, typer.Option("--list-options", help="Print the algorithm's options and exit.")
-    ] = False,
-    workers: Annotated[
-        int | None, typer.Option("--workers", help="Worker processes (one torch thread each) "
-                                 "to spread the seeds over (default: one per CPU core when the "
-                                 "budget is large enough to pay for their start-up, else 1).")
-    ] = None,
-    batch_seeds: Annotated[
-        bool | None, typer.Option("--batch-seeds/--no-batch-seeds", help="Train each worker's "
-                                  "seeds as one stacked model (same results as separate runs; "
-                                  "default: on for agents that support it).")
-    ] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue interrupted runs from "
+                                         "their last checkpoint.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing runs of the "
+                                            "same seeds.")] = False,
+    set_: _Sets = None,
+    list_options: Annotated[bool, typer.Option("--list-options", help="Print the algorithm's "
+                                               "options and exit.")] = False,
+    workers: _Workers = None,
+    stack_seeds: _StackSeeds = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summaries as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
@@ -121,11 +123,16 @@ def eval_cmd(
         if value is not None:
             overrides[key] = value
     seed_list = parse_seeds(seeds)
+    stack = _on_off("--stack-seeds", stack_seeds)
     from offbench.train import run_seeds
 
     summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
                           overwrite=overwrite, quiet=quiet or json_out, workers=workers,
-                          batch_seeds=batch_seeds)
+                          stack_seeds=stack)
+    _show(algo, summaries, out, json_out)
+
+
+def _show(algo: str, summaries: list[dict], out: str, json_out: bool) -> None:
     finals = [s["final_return"] for s in summaries]
     norms = [s["final_normalized"] for s in summaries if s["final_normalized"] is not None]
     if json_out:

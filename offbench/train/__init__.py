@@ -1,4 +1,4 @@
-"""Training and evaluation: the shared loop, greedy evaluation, run directories.
+"""Training and evaluation: the shared loop, the run protocol, run folders and seeds.
 
 Torch-using modules load on first use, so the CLI's ``--help`` stays fast.
 """
@@ -9,35 +9,42 @@ from __future__ import annotations
 # bundled with the repo); the one place that names it.
 DEFAULT_DATASET = "offbench/cartpole/dqlrnd-v0"
 
-__all__ = ["DEFAULT_DATASET", "parse_seeds", "run_path", "run_seeds", "train", "train_stacked"]
+__all__ = ["DEFAULT_DATASET", "RunProtocol", "ensure_runs", "options_for", "parse_seeds",
+           "run_path", "run_seeds", "train", "train_stacked"]
+
+_LAZY = {"train": "loop", "train_stacked": "loop", "run_seeds": "seeds", "run_path": "runs",
+         "RunProtocol": "protocol", "ensure_runs": "ensure", "options_for": "ensure"}
 
 
 def parse_seeds(text: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2,5' and '1-3,7' work too; order kept, duplicates dropped."""
-    from offbench.errors import OffbenchError
+    """'0-4' -> [0, 1, 2, 3, 4]; '0,2,5' and '1-3,7' work too; order kept, duplicates dropped.
 
-    seeds: list[int] = []
+    More than ``MAX_SEEDS`` seeds is refused before a range is expanded.
+    """
+    from offbench.errors import InvalidInputError
+    from offbench.train.protocol import MAX_SEEDS, check_seed_count
+
+    ranges = []
     try:
         for part in text.split(","):
             lo, sep, hi = part.strip().partition("-")
             first, last = int(lo), int(hi) if sep else int(lo)
             if first < 0 or last < first:
                 raise ValueError
-            seeds += [s for s in range(first, last + 1) if s not in seeds]
+            ranges.append((first, last))
     except ValueError:
-        raise OffbenchError(
+        raise InvalidInputError(
             f"--seeds {text!r}: use a range like 0-4, a list like 0,2,5, or both (1-3,7)"
         ) from None
+    check_seed_count(range(sum(min(b - a + 1, MAX_SEEDS + 1) for a, b in ranges)))
+    seeds = list(dict.fromkeys(s for a, b in ranges for s in range(a, b + 1)))
+    check_seed_count(seeds)
     return seeds
 
 
 def __getattr__(name: str):
-    if name in ("train", "run_seeds", "train_stacked"):
-        from offbench.train import loop
+    if name in _LAZY:
+        import importlib
 
-        return getattr(loop, name)
-    if name == "run_path":
-        from offbench.train.runs import run_path
-
-        return run_path
+        return getattr(importlib.import_module(f"offbench.train.{_LAZY[name]}"), name)
     raise AttributeError(f"module 'offbench.train' has no attribute {name!r}")

@@ -1,33 +1,55 @@
-"""Run directories: the files a run leaves behind, written so none is ever half-visible.
+"""Run folders: what a run leaves behind, and the run group that writes it.
 
     <out>/<dataset id, '/' -> '__'>/<algo>/seed<k>/
-        config.json     resolved config, algo, dataset id + sha256, versions, protocol
+        config.json     agent config, run protocol, algo, dataset id + sha256, versions
         metrics.jsonl   one line per log interval: {"update": u, <metric>: mean, ...}
         evals.jsonl     one line per evaluation: {"update", "returns", "mean_return", "normalized"}
         checkpoint.pt   agent + optimizer + RNG state at the last evaluation (for --resume)
         summary.json    written last; a run without it is incomplete
+        .lock           held while a process writes the folder
 
-The leaderboard builder reads exactly these names.
+The leaderboard builder reads exactly these names. A :class:`RunGroup` owns the folders
+of the seeds trained together: it opens them under the resume/overwrite rules, logs,
+records evaluations, checkpoints and finishes. The checkpoint format lives here only.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
+import math
 import os
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import torch
+from filelock import FileLock, Timeout
 
-from offbench.errors import OffbenchError
+from offbench.errors import (
+    BadProtocolError,
+    BusyError,
+    DamagedDataError,
+    DivergedError,
+    InvalidInputError,
+    OffbenchError,
+)
+from offbench.fs import atomic_write, make_dirs, remove_stale_temps
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 EVALS = "evals.jsonl"
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
+LOCK = ".lock"
+RUN_FILES = (CONFIG, METRICS, EVALS, CHECKPOINT, SUMMARY)
+_PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every")
+
+# Set in worker processes: a worker whose parent died stops at its next log point.
+_PARENT_PID: int | None = None
 
 
 def run_path(out: str | Path, dataset_id: str, algo: str, seed: int) -> Path:
@@ -40,39 +62,26 @@ def ensure_writable(out: str | Path) -> Path:
     """Create ``out`` and prove a file can be written there, or fail with one line."""
     path = Path(out)
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        make_dirs(path)
         with tempfile.NamedTemporaryFile(dir=path, prefix=".probe-"):
             pass
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
-        raise OffbenchError(
+        raise InvalidInputError(
             f"cannot write runs to '{out}' ({reason}); pass a writable --out"
         ) from None
     return path
 
 
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json(path: Path, obj: Any) -> None:
-    """Write JSON to a temp file beside ``path`` and rename it into place."""
-    data = (json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n").encode()
-    _atomic(path, lambda f: f.write(data))
+    atomic_write(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
 def read_json(path: Path) -> Any:
-    """Parse a JSON file written by :func:`write_json`."""
-    return json.loads(path.read_text())
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise _damaged(path, f"unreadable JSON ({type(exc).__name__})") from None
 
 
 def append_jsonl(path: Path, record: dict[str, Any]) -> None:
@@ -81,40 +90,58 @@ def append_jsonl(path: Path, record: dict[str, Any]) -> None:
         f.write(json.dumps(record, sort_keys=True) + "\n")
 
 
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Every complete record of a JSONL file (a cut-off last line is ignored)."""
+def read_jsonl(path: Path, strict: bool = False) -> list[dict[str, Any]]:
+    """Every complete record of a JSONL file; a cut-off last line (no newline) is ignored.
+
+    ``strict``: a complete line that is not a record with an integer ``update`` is damage.
+    """
     if not path.exists():
         return []
     records = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
+    lines = path.read_text(encoding="utf-8", errors="replace").split("\n")
+    for i, line in enumerate(lines):
+        if not line.strip():
             continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            record = None
+        if isinstance(record, dict) and type(record.get("update")) is int:
+            records.append(record)
+        elif strict and i < len(lines) - 1:
+            raise _damaged(path, f"line {i + 1} is not a run record")
     return records
 
 
-def keep_upto(path: Path, update: int) -> None:
-    """Drop records written after ``update`` (work lost after the last checkpoint)."""
-    kept = [r for r in read_jsonl(path) if r.get("update", 0) <= update]
-    data = "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept).encode()
-    _atomic(path, lambda f: f.write(data))
+def _damaged(path: Path, what: str) -> DamagedDataError:
+    return DamagedDataError(
+        f"{path} is damaged ({what}); pass --overwrite to start the run again, or delete "
+        f"{Path(path).parent}"
+    )
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` to a temp file and rename: a kill never leaves a torn checkpoint."""
-    _atomic(path, lambda f: torch.save(state, f))
+    """``torch.save`` through the atomic writer: a kill never leaves a torn checkpoint."""
+    atomic_write(path, lambda f: torch.save(state, f))
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read a checkpoint onto the CPU; an unreadable one is a user-facing error."""
+    """Read and check a checkpoint onto the CPU; weights only, so it cannot run code."""
     try:
-        return torch.load(path, map_location="cpu", weights_only=False)
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user problem
-        raise OffbenchError(
-            f"cannot read checkpoint {path} ({type(exc).__name__}); delete the run folder "
-            "and start again without --resume"
-        ) from None
+        raise _damaged(path, f"cannot be read as a weights-only checkpoint: "
+                                 f"{type(exc).__name__}") from None
+    kinds = {"algo": str, "config": dict, "agent": dict, "generator": torch.Tensor,
+             "torch_rng": torch.Tensor, "train_time_s": (int, float),
+             "eval_time_s": (int, float)}
+    bad = [k for k, t in kinds.items() if not isinstance(ckpt.get(k) if isinstance(ckpt, dict)
+                                                          else None, t)]
+    if not isinstance(ckpt, dict) or type(ckpt.get("update")) is not int or ckpt["update"] < 0:
+        bad.insert(0, "update")
+    if bad:
+        raise _damaged(path, f"missing or wrong '{bad[0]}'")
+    return ckpt
 
 
 def git_commit() -> str | None:
@@ -133,3 +160,264 @@ def git_commit() -> str | None:
         return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+@contextlib.contextmanager
+def locked(run_dirs: list[Path]) -> Iterator[None]:
+    """Hold every run folder's lock, or fail at once with :class:`BusyError`."""
+    with contextlib.ExitStack() as stack:
+        for run_dir in run_dirs:
+            ensure_writable(run_dir)
+            lock = FileLock(str(Path(run_dir) / LOCK), timeout=0)
+            try:
+                stack.enter_context(lock)
+            except Timeout:
+                raise BusyError(
+                    f"{run_dir} is being written by another offbench process; wait for it "
+                    "to finish or pass another --out"
+                ) from None
+        yield
+
+
+def resume_point(run_dir: Path) -> tuple[int, bool] | None:
+    """(checkpointed update, complete) of a run folder, or None when it has no checkpoint."""
+    if not (run_dir / CHECKPOINT).exists():
+        return None
+    return load_checkpoint(run_dir / CHECKPOINT)["update"], (run_dir / SUMMARY).exists()
+
+
+def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
+               env_id: str) -> dict[str, Any]:
+    """What ``config.json`` records: the agent config and the run protocol, kept apart."""
+    import platform
+
+    import gymnasium as gym
+    import numpy as np
+
+    import offbench
+    from offbench.envs.evaluate import env_kwargs_of, eval_seed
+
+    return {
+        "algo": algo,
+        "algo_class": f"{agent_cls.__module__}:{agent_cls.__qualname__}",
+        "config": dataclasses.asdict(config),
+        "dataset": {
+            "id": dataset.id, "sha256": dataset.sha256, "env_id": env_id,
+            "env_kwargs": env_kwargs_of(dataset), "ref_min_score": dataset.ref_min_score,
+            "ref_max_score": dataset.ref_max_score, "transitions": len(dataset),
+            "episodes": dataset.num_episodes,
+        },
+        "protocol": {
+            **dataclasses.asdict(protocol),
+            "eval_seed": eval_seed(config.seed),
+            "policy": "greedy (agent.act)",
+            "vectorization": "first episode of each of eval_episodes seeded sub-envs",
+            "stacking": "a seed's numbers do not depend on the seeds stacked with it",
+            "score": "final = last evaluation; "
+                     "normalized = 100 (R - ref_min) / (ref_max - ref_min)",
+        },
+        "offbench_version": offbench.__version__,
+        "git_commit": git_commit(),
+        "versions": {"python": platform.python_version(), "torch": torch.__version__,
+                     "gymnasium": gym.__version__, "numpy": np.__version__},
+    }
+
+
+class RunGroup:
+    """The run folders of seeds trained together, from open to summary.
+
+    Use as a context manager: entering locks the folders (unless the caller holds the
+    locks), removes dead writers' temp files and applies the resume/overwrite rules.
+    Then ``resumed`` / ``complete`` say where the group stands.
+    """
+
+    def __init__(self, algo: str, configs: list[Any], run_dirs: list[str | Path], protocol,
+                 *, resume: bool = False, overwrite: bool = False, lock: bool = True) -> None:
+        self.algo, self.configs, self.protocol = algo, configs, protocol
+        self.dirs = [Path(d) for d in run_dirs]
+        self.resume, self.overwrite, self.lock = resume, overwrite, lock
+        self.ckpts: list[dict[str, Any]] | None = None
+        self.start, self.complete = 0, False
+        self.times = {"train": 0.0, "eval": 0.0, "pretrain": 0.0}
+        self.bests: list[dict[str, Any] | None] = [None] * len(configs)
+        self._exit = contextlib.ExitStack()
+
+    def __enter__(self) -> RunGroup:
+        if self.lock:
+            self._exit.enter_context(locked(self.dirs))
+        try:
+            for run_dir in self.dirs:
+                ensure_writable(run_dir)
+                remove_stale_temps(run_dir)
+                self._check_free(run_dir)
+            if self.resume and any((d / CHECKPOINT).exists() for d in self.dirs):
+                self._load()
+        except BaseException:
+            self._exit.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._exit.close()
+
+    @property
+    def resumed(self) -> bool:
+        return self.ckpts is not None
+
+    def _check_free(self, run_dir: Path) -> None:
+        held = any((run_dir / name).exists() for name in RUN_FILES)
+        if held and not (self.resume or self.overwrite):
+            raise OffbenchError(
+                f"{run_dir} already holds a run; pass --resume to continue it, --overwrite to "
+                "replace it, or another --out"
+            )
+        if self.overwrite and not self.resume:
+            for name in RUN_FILES:
+                (run_dir / name).unlink(missing_ok=True)
+
+    def _load(self) -> None:
+        paths = [d / CHECKPOINT for d in self.dirs]
+        missing = [p for p in paths if not p.exists()]
+        ckpts = [load_checkpoint(p) for p in paths if p.exists()]
+        if missing or len({c["update"] for c in ckpts}) > 1:
+            raise BadProtocolError(
+                f"the runs in {self.dirs[0].parent} stand at different checkpoints; resume "
+                "them through `offbench eval --resume`, which groups them by checkpoint")
+        for ckpt, cfg, path in zip(ckpts, self.configs, paths, strict=True):
+            self._check_resumable(ckpt, cfg, path)
+        update = ckpts[0]["update"]
+        if update > self.protocol.num_updates:
+            raise BadProtocolError(
+                f"{self.dirs[0]} is already at update {update}, beyond --steps "
+                f"{self.protocol.num_updates}; resume with --steps {update} or more")
+        self.complete = (update == self.protocol.num_updates
+                         and all((d / SUMMARY).exists() for d in self.dirs))
+        if self.complete:
+            return
+        for run_dir in self.dirs:
+            _keep_upto(run_dir, update)
+            (run_dir / SUMMARY).unlink(missing_ok=True)
+        self.ckpts, self.start = ckpts, update
+        first = ckpts[0]
+        self.times = {"train": float(first["train_time_s"]), "eval": float(first["eval_time_s"]),
+                      "pretrain": float(first.get("pretrain_time_s", 0.0))}
+        self.bests = [c.get("best") for c in ckpts]
+
+    def _check_resumable(self, ckpt: dict, config: Any, path: Path) -> None:
+        if ckpt["algo"] != self.algo:
+            raise BadProtocolError(
+                f"checkpoint {path} was written by algorithm '{ckpt['algo']}', not "
+                f"'{self.algo}'; resume with --algo {ckpt['algo']} or pick another --out")
+        now = dataclasses.asdict(config)
+        changed = sorted(k for k, v in ckpt["config"].items()
+                         if k not in _PROTOCOL_KEYS and now.get(k) != v)
+        saved = ckpt.get("protocol") or {}
+        mine = dataclasses.asdict(self.protocol)
+        changed += sorted(k for k, v in saved.items() if k != "num_updates" and mine.get(k) != v)
+        if changed:
+            raise BadProtocolError(
+                f"cannot resume {path.parent}: options {', '.join(changed)} differ from the "
+                "checkpoint's; resume with the same options or pick another --out")
+
+    def begin(self, provenances: list[dict[str, Any]]) -> None:
+        """A fresh start: clear the folders and write each seed's ``config.json``."""
+        for run_dir, prov in zip(self.dirs, provenances, strict=True):
+            for name in RUN_FILES:
+                (run_dir / name).unlink(missing_ok=True)
+            write_json(run_dir / CONFIG, prov)
+
+    def log(self, update: int, records: list[dict[str, float]], phase: str | None = None
+            ) -> None:
+        """Append each seed's metrics; a non-finite one means the run diverged."""
+        if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
+            os._exit(1)  # orphaned worker: the files are consistent at a log point
+        for record, run_dir in zip(records, self.dirs, strict=True):
+            bad = [k for k, v in record.items() if not math.isfinite(v)]
+            if bad:
+                raise DivergedError(
+                    f"{self.algo} diverged at update {update} ({bad[0]} is not finite); try "
+                    "a smaller --set lr=... or --set huber=true")
+            extra = {"phase": phase} if phase else {}
+            append_jsonl(run_dir / METRICS, {"update": update, **extra, **record})
+
+    def record_eval(self, update: int, returns: list[list[float]], normalize) -> list[float]:
+        """Append each seed's evaluation and keep its best; returns the mean returns."""
+        means = []
+        for k, (rets, run_dir) in enumerate(zip(returns, self.dirs, strict=True)):
+            mean = float(sum(rets) / len(rets))
+            norm = normalize(mean)
+            norm = None if norm is None else float(norm)
+            append_jsonl(run_dir / EVALS, {"update": update, "returns": rets,
+                                           "mean_return": mean, "normalized": norm})
+            if self.bests[k] is None or mean > self.bests[k]["mean_return"]:
+                self.bests[k] = {"update": update, "mean_return": mean, "normalized": norm}
+            means.append(mean)
+        return means
+
+    def checkpoint(self, update: int, states: list[dict[str, Any]],
+                   generators: list[torch.Generator]) -> None:
+        """Make the logs durable, then write each seed's checkpoint (each one atomic)."""
+        for run_dir in self.dirs:
+            for name in (METRICS, EVALS):
+                with open(run_dir / name, "rb+") as f:
+                    os.fsync(f.fileno())
+        for k, (cfg, run_dir) in enumerate(zip(self.configs, self.dirs, strict=True)):
+            save_checkpoint(run_dir / CHECKPOINT, {
+                "algo": self.algo, "config": dataclasses.asdict(cfg),
+                "protocol": dataclasses.asdict(self.protocol), "update": update,
+                "agent": states[k], "generator": generators[k].get_state(),
+                "torch_rng": torch.get_rng_state(), "train_time_s": self.times["train"],
+                "eval_time_s": self.times["eval"], "pretrain_time_s": self.times["pretrain"],
+                "best": self.bests[k], "stack_size": len(self.configs),
+            })
+
+    def restore(self, generators: list[torch.Generator]) -> list[dict[str, Any]]:
+        """Set the RNGs from the checkpoints; returns each seed's agent state."""
+        for g, ckpt in zip(generators, self.ckpts, strict=True):
+            g.set_state(ckpt["generator"])
+        torch.set_rng_state(self.ckpts[0]["torch_rng"])
+        return [c["agent"] for c in self.ckpts]
+
+    def summaries(self) -> list[dict[str, Any]]:
+        return [read_json(d / SUMMARY) for d in self.dirs]
+
+    def finish(self, dataset, session_s: float) -> list[dict[str, Any]]:
+        """Write each seed's ``summary.json`` (last: a run without it is incomplete)."""
+        out, n, t = [], self.protocol.num_updates, self.times
+        ups = n / t["train"] if t["train"] > 0 else None
+        for cfg, run_dir, best in zip(self.configs, self.dirs, self.bests, strict=True):
+            evals = read_jsonl(run_dir / EVALS, strict=True)
+            if not evals or best is None:
+                raise _damaged(run_dir / EVALS, "no evaluation recorded")
+            final = evals[-1]
+            summary = {
+                "status": "complete", "algo": self.algo, "dataset_id": dataset.id,
+                "dataset_sha256": dataset.sha256, "seed": cfg.seed, "num_updates": n,
+                "final_update": final["update"], "final_return": final["mean_return"],
+                "final_normalized": final["normalized"], "best_return": best["mean_return"],
+                "best_normalized": best["normalized"], "best_update": best["update"],
+                "score_note": None if final["normalized"] is not None
+                else "no reference scores: raw returns",
+                "updates_per_s": ups, "stacked_seeds": len(self.configs),
+                "seed_updates_per_s": None if ups is None else ups * len(self.configs),
+                "train_time_s": t["train"], "eval_time_s": t["eval"],
+                "pretrain_time_s": t["pretrain"], "wall_time_s": sum(t.values()),
+                "session_wall_time_s": session_s, "resumed_from": self.start or None,
+            }
+            write_json(run_dir / SUMMARY, summary)
+            out.append(summary)
+        return out
+
+
+def _keep_upto(run_dir: Path, update: int) -> None:
+    """Drop records written after the checkpoint; the logs must agree with it."""
+    for name in (METRICS, EVALS):
+        path = run_dir / name
+        records = read_jsonl(path, strict=True)
+        kept = [r for r in records if r["update"] <= update]
+        steps = [r["update"] for r in kept if r.get("phase") is None]
+        if any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
+            raise _damaged(path, "records out of order or duplicated")
+        if name == EVALS and (not kept or kept[-1]["update"] != update):
+            raise _damaged(path, f"no evaluation at the checkpoint's update {update}")
+        atomic_write(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))

@@ -1,0 +1,111 @@
+"""The run protocol (how long to train, how often to evaluate), apart from the agent's
+hyperparameters, and the bounds checked before any work starts.
+
+Kept free of torch so the CLI can check its flags fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from offbench.errors import InvalidInputError
+
+# More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
+MAX_SEEDS = 1000
+_FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
+          "eval_episodes": "--eval-episodes", "log_every": "--set log_every"}
+
+
+@dataclass(frozen=True)
+class RunProtocol:
+    """Updates to run and the evaluation cadence; the seeds stay a list beside it."""
+
+    num_updates: int = 5000
+    eval_every: int = 1000
+    eval_episodes: int = 10
+    log_every: int = 100
+
+    def __post_init__(self) -> None:
+        for name, flag in _FLAGS.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise InvalidInputError(f"{flag} must be a positive integer, got {value!r}")
+
+    @classmethod
+    def split(cls, overrides: dict[str, Any] | None) -> tuple[RunProtocol, dict[str, Any]]:
+        """(protocol, the agent's own overrides) from ``--set``-style overrides."""
+        agent, mine = {}, {}
+        for key, value in (overrides or {}).items():
+            (mine if key in _FLAGS else agent)[key] = value
+        try:
+            parsed = {k: int(v) for k, v in mine.items()}
+        except (TypeError, ValueError):
+            key = next(k for k, v in mine.items() if not str(v).strip().lstrip("-").isdigit())
+            raise InvalidInputError(
+                f"{_FLAGS[key]} must be a positive integer, got {mine[key]!r}") from None
+        return cls(**parsed), agent
+
+    @classmethod
+    def of_config(cls, config: Any) -> RunProtocol:
+        """The protocol an (older) config carrying these fields asks for."""
+        return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls)
+                      if hasattr(config, f.name)})
+
+    def apply_to(self, config: Any) -> Any:
+        """``config`` with its copies of the protocol fields (if any) set to this protocol."""
+        fields = {f.name for f in dataclasses.fields(config)}
+        return dataclasses.replace(config, **{k: v for k, v in dataclasses.asdict(self).items()
+                                              if k in fields})
+
+
+def check_seed_count(seeds) -> None:
+    if len(seeds) > MAX_SEEDS:
+        raise InvalidInputError(
+            f"{len(seeds)} seeds is more than {MAX_SEEDS}; pass a smaller --seeds range")
+
+
+def available_memory() -> int | None:
+    """Bytes the kernel says a new allocation can get (MemAvailable), if it says."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def estimate_memory(config: Any, obs_dim: int, num_actions: int, transitions: int,
+                    stack: int) -> int:
+    """A generous upper estimate of one stacked run's bytes (float32 everywhere).
+
+    The dataset once, then per seed: a batch of s, s' and its activations through a few
+    networks forward and backward, and the weights with gradient and Adam's two moments.
+    """
+    batch = int(getattr(config, "batch_size", 256))
+    hidden = [int(h) for h in getattr(config, "hidden", (256, 256))] or [1]
+    widths = [obs_dim + num_actions, *hidden, num_actions]
+    params = sum(a * b + b for a, b in zip(widths, widths[1:], strict=False))
+    nets = 4  # Q, target, V, policy or RND: the most any built-in agent has
+    activations = 2 * batch * sum(widths) * nets * 3  # s and s', forward + backward + temp
+    per_seed = 4 * (batch * (2 * obs_dim + 3) + activations + params * nets * 4)
+    return 4 * transitions * (2 * obs_dim + 3) + stack * per_seed
+
+
+def check_memory(config: Any, obs_dim: int, num_actions: int, transitions: int,
+                 stack: int) -> None:
+    """Refuse a run whose estimate exceeds the memory available, before allocating it."""
+    need, have = estimate_memory(config, obs_dim, num_actions, transitions, stack), \
+        available_memory()
+    if have is not None and need > have:
+        raise InvalidInputError(
+            f"this run needs about {need / 2**30:.1f} GiB of memory but "
+            f"{have / 2**30:.1f} GiB is available; use a smaller --set batch_size or hidden, "
+            "or fewer stacked seeds (--stack-seeds off)")
