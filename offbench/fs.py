@@ -1,4 +1,5 @@
-"""The one way offbench puts files on disk: atomic, durable, and readable by others.
+"""The one way offbench puts files on disk (atomic, durable, readable by others), and the
+memory headroom that resource checks compare against.
 
 Every file a user or another process can see (datasets, manifests, mirror indexes,
 run files, checkpoints, leaderboards) is written by :func:`atomic_write`: a temp file in
@@ -161,3 +162,22 @@ def remove_stale_temps(folder: str | Path, recursive: bool = False) -> list[Path
             continue
         removed.append(path)
     return removed
+
+
+def available_memory() -> int | None:
+    """Bytes a new allocation can get (the kernel's MemAvailable), if the system says.
+
+    Collection and training check their estimates against it before allocating, so an
+    absurd budget is one line instead of a visit from the OOM killer.
+    """
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from offbench import fs
 from offbench.collect.options import options_of, parse_options
 from offbench.collect.recorder import EpisodeRecorder
 from offbench.envs import make_env
@@ -32,6 +33,9 @@ POLICIES: dict[str, str] = {
     "expert": "offbench.collect.dqlrnd:collect_expert",
     "medium": "offbench.collect.dqlrnd:collect_medium",
     "gridworld-uniform": "offbench.collect.gridworld_uniform:collect_gridworld_uniform",
+    "gridworld-coverage": "offbench.collect.gridworld_coverage:collect_gridworld_coverage",
+    "gridworld-noisy-expert":
+        "offbench.collect.gridworld_coverage:collect_gridworld_noisy_expert",
 }
 MAX_SEED = 2**32 - 1
 # Python-object bytes per recorded step besides the observation itself: the list slots,
@@ -82,20 +86,6 @@ def _gib(n: float) -> str:
     return f"{n / 2**30:.1f} GiB" if n >= 2**27 else f"{n / 2**20:.1f} MiB"
 
 
-def _available_memory() -> int | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, AttributeError):
-        return None
-
-
 def check_resources(steps: int, env, opts: Any, store_root: Path) -> None:
     """Refuse a budget whose arrays would not fit: the dataset size cap that loading
     enforces, the memory the recorder (and a replay buffer) needs, and the disk."""
@@ -116,7 +106,7 @@ def check_resources(steps: int, env, opts: Any, store_root: Path) -> None:
     need = steps * (obs_bytes + _RECORDER_OVERHEAD) + 2 * raw
     replay = getattr(opts, "replay_bytes", None)
     need += replay(obs_bytes, steps) if replay else 0
-    avail = _available_memory()
+    avail = fs.available_memory()
     if avail is not None and need > avail:
         most = max(1, int(steps * avail / need))
         raise InvalidInputError(

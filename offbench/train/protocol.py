@@ -7,10 +7,10 @@ Kept free of torch so the CLI can check its flags fast.
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass
 from typing import Any
 
+from offbench import fs
 from offbench.errors import InvalidInputError
 
 # More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
@@ -67,21 +67,6 @@ def check_seed_count(seeds) -> None:
             f"{len(seeds)} seeds is more than {MAX_SEEDS}; pass a smaller --seeds range")
 
 
-def available_memory() -> int | None:
-    """Bytes the kernel says a new allocation can get (MemAvailable), if it says."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, AttributeError):
-        return None
-
-
 def estimate_memory(config: Any, obs_dim: int, num_actions: int, transitions: int,
                     stack: int) -> int:
     """A generous upper estimate of one stacked run's bytes (float32 everywhere).
@@ -103,7 +88,7 @@ def check_memory(config: Any, obs_dim: int, num_actions: int, transitions: int,
                  stack: int) -> None:
     """Refuse a run whose estimate exceeds the memory available, before allocating it."""
     need, have = estimate_memory(config, obs_dim, num_actions, transitions, stack), \
-        available_memory()
+        fs.available_memory()
     if have is not None and need > have:
         raise InvalidInputError(
             f"this run needs about {need / 2**30:.1f} GiB of memory but "

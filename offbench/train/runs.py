@@ -194,7 +194,7 @@ def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
     import gymnasium as gym
     import numpy as np
 
-    import offbench
+    from offbench._version import __version__
     from offbench.envs.evaluate import env_kwargs_of, eval_seed
 
     return {
@@ -216,7 +216,7 @@ def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
             "score": "final = last evaluation; "
                      "normalized = 100 (R - ref_min) / (ref_max - ref_min)",
         },
-        "offbench_version": offbench.__version__,
+        "offbench_version": __version__,
         "git_commit": git_commit(),
         "versions": {"python": platform.python_version(), "torch": torch.__version__,
                      "gymnasium": gym.__version__, "numpy": np.__version__},
