@@ -155,7 +155,7 @@ class NetAgent:
         self.stack_size = stack_size
         self.device = torch.device(config.device)
         self.q = self._mlp(self.num_actions, config.hidden)
-        self.q_opt = adam(self.q.parameters(), config.lr)
+        self.q_opt = adam(self.q.parameters(), config.lr, stack_size)
         if self.uses_target:
             self.q_target = frozen_copy(self.q)
             # Kept as lists: walking the modules every update is a measurable cost at 2x256.

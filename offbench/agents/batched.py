@@ -11,11 +11,9 @@ The train loop only ever sees a stack: one seed of a stackable agent is a stack 
 and an agent that cannot stack is wrapped (:class:`StackOfOne`).
 
 A seed's numbers never depend on the stack it is in (1, 2, 4 or 5 seeds give the same
-bits). Two CPU kernels would break that, so a stack avoids them (:func:`_seedwise`):
-fused Adam runs vector code over whole vector lanes and scalar code over the tail, so a
-small per-seed tensor (a 2-action bias) got vector or scalar maths depending on how many
-seeds sat next to it; and ``bmm`` with one output column (a V head) takes another kernel
-for a batch of one than for several.
+bits): the shared nets avoid the two CPU kernels that would break it (fused Adam's
+vector-lane tails and one-column ``bmm``; see :class:`offbench.agents.nets.FusedAdam`
+and :class:`offbench.agents.nets.StackedLinear`).
 
 A tensor is per seed when it has one more dim than the same entry of a one-seed agent's
 state; otherwise (step counters, dataset normalizers, hyperparameters) it is shared.
@@ -25,15 +23,10 @@ Entries the template lacks (optimizer moments before the first step) are per see
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import torch
 from torch import Tensor
-
-# Per-seed tensors whose size is a multiple of this are split at vector-lane boundaries
-# by any CPU (AVX-512 is 16 floats; 64 leaves room for unrolled loops).
-_LANES = 64
 
 
 def stackable(agent_cls: type) -> bool:
@@ -153,65 +146,4 @@ def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions
         singles.append(agent_cls(cfg, obs_dim, num_actions).state_dict())
     agent = agent_cls(configs[0], obs_dim, num_actions, stack_size=len(configs))
     agent.load_state_dict(stack_states(singles, agent.state_dict()))
-    _seedwise(agent, len(configs))
     return Stack(agent, singles[0], len(configs))
-
-
-def _seedwise(agent: Any, size: int) -> None:
-    """Make the stacked agent's kernels see each seed as it would see it alone.
-
-    Belongs in ``agents/nets.py`` (StackedLinear and FusedAdam); kept here until it moves.
-    """
-    from offbench.agents.nets import StackedLinear
-
-    for part in vars(agent).values():
-        if isinstance(part, torch.optim.Optimizer) and _fusable(part):
-            part.step = functools.partial(_seedwise_adam_step, part, size)
-        elif isinstance(part, torch.nn.Module):
-            for m in part.modules():
-                if isinstance(m, StackedLinear) and m.weight.shape[1] == 1:
-                    m.forward = functools.partial(_column_forward, m)
-
-
-def _column_forward(layer: Any, x: Tensor) -> Tensor:
-    """A one-output stacked layer as one ``addmm`` per seed (what ``nn.Linear`` runs)."""
-    return torch.stack([torch.addmm(layer.bias[i], x[i], layer.weight[i].T)
-                        for i in range(x.shape[0])])
-
-
-def _fusable(opt: torch.optim.Optimizer) -> bool:
-    group = opt.param_groups[0]
-    return (isinstance(opt, torch.optim.Adam) and len(opt.param_groups) == 1
-            and bool(group.get("fused")) and not group["amsgrad"] and not group["maximize"]
-            and group["weight_decay"] == 0 and not torch.is_tensor(group["lr"]))
-
-
-def _seedwise_adam_step(opt: torch.optim.Adam, size: int, closure=None) -> None:
-    """Adam's fused kernel (Adam's own state and maths), per-seed slices for small tensors."""
-    group = opt.param_groups[0]
-    lists: tuple[list[Tensor], ...] = ([], [], [], [], [])
-    steps = []
-    for p in group["params"]:
-        if p.grad is None:
-            continue
-        st = opt.state[p]
-        if not st:  # what Adam's lazy init makes for a fused group
-            st["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
-            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-        steps.append(st["step"])
-        parts = (p, p.grad, st["exp_avg"], st["exp_avg_sq"])
-        split = p.dim() > 0 and p.shape[0] == size and p[0].numel() % _LANES != 0
-        for i in range(size) if split else (None,):
-            for lst, t in zip(lists, parts, strict=False):
-                lst.append(t if i is None else t[i])
-            lists[4].append(st["step"])
-    if not steps:
-        return
-    torch._foreach_add_(steps, 1)
-    beta1, beta2 = group["betas"]
-    torch._fused_adam_(
-        lists[0], lists[1], lists[2], lists[3], [], lists[4], amsgrad=False, lr=group["lr"],
-        beta1=beta1, beta2=beta2, weight_decay=0.0, eps=group["eps"], maximize=False,
-        grad_scale=None, found_inf=None,
-    )

@@ -92,14 +92,14 @@ class DIQL(QAgent):
                  stack_size: int | None = None) -> None:
         super().__init__(config, obs_dim, num_actions, stack_size)
         self.v = self._mlp(1, config.hidden)
-        self.v_opt = adam(self.v.parameters(), config.lr)
+        self.v_opt = adam(self.v.parameters(), config.lr, stack_size)
         self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out,
                        stack_size)
         self.rnd.to(self.device)
         per_seed = () if stack_size is None else (stack_size,)
         self.rnd.register_buffer("alpha_lo", torch.zeros(per_seed, device=self.device))
         self.rnd.register_buffer("alpha_hi", torch.ones(per_seed, device=self.device))
-        self.rnd_opt = adam(self.rnd.predictor.parameters(), config.rnd_lr)
+        self.rnd_opt = adam(self.rnd.predictor.parameters(), config.rnd_lr, stack_size)
 
     def pretrain(self, data: Transitions, generator: torch.Generator) -> dict[str, float]:
         """Algorithm 1, step 1: fit the RND predictor to the dataset's (s, a) pairs."""

@@ -60,10 +60,10 @@ class IQL(QAgent):
                  stack_size: int | None = None) -> None:
         super().__init__(config, obs_dim, num_actions, stack_size)
         self.v = self._mlp(1, config.hidden)
-        self.v_opt = adam(self.v.parameters(), config.lr)
+        self.v_opt = adam(self.v.parameters(), config.lr, stack_size)
         if config.policy == "awr":
             self.pi = self._mlp(self.num_actions, config.hidden)
-            self.pi_opt = adam(self.pi.parameters(), config.lr)
+            self.pi_opt = adam(self.pi.parameters(), config.lr, stack_size)
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         cfg = self.config

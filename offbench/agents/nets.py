@@ -31,6 +31,11 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """(S, B, in) -> (S, B, out)."""
+        if self.weight.shape[1] == 1:
+            # bmm with one output column takes another CPU kernel for S=1 than for S>1,
+            # so a V head would depend on its stack size; nn.Linear's addmm per seed does not.
+            return torch.stack([torch.addmm(self.bias[i], x[i], self.weight[i].T)
+                                for i in range(x.shape[0])])
         return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
 
 
@@ -84,6 +89,11 @@ def frozen_copy(net: nn.Module) -> nn.Module:
     return target
 
 
+# Per-seed tensors whose size is a multiple of this are split at vector-lane boundaries
+# by any CPU (AVX-512 is 16 floats; 64 leaves room for unrolled loops).
+_LANES = 64
+
+
 class FusedAdam(torch.optim.Adam):
     """torch's fused Adam, calling its kernel directly once every moment exists.
 
@@ -93,11 +103,20 @@ class FusedAdam(torch.optim.Adam):
     ``state_dict`` are Adam's bit for bit. Anything unusual (a closure, several groups,
     amsgrad, weight decay, a tensor lr, step hooks, a missing grad or moment) goes
     through ``Adam.step`` unchanged.
+
+    With ``stack_size=S`` (weights stacked over S seeds) each seed must get the maths it
+    would get alone. The fused kernel runs vector code over whole vector lanes and scalar
+    code over the tail, so a small per-seed tensor (a 2-action bias) would be split across
+    lanes differently for each S: a per-seed tensor whose size is not a multiple of
+    ``_LANES`` goes to the kernel as one slice per seed.
     """
 
-    def __init__(self, params, **kwargs) -> None:
+    def __init__(self, params, stack_size: int | None = None, **kwargs) -> None:
         super().__init__(params, **kwargs)
-        self._lists: tuple[list[Tensor], ...] | None = None  # params, moments, steps
+        self._stack = stack_size
+        # (param, seed index or None) per kernel entry, the moments and steps per entry,
+        # and each param's step once (for the increment).
+        self._lists: tuple[list, ...] | None = None
         # An instance attribute shadows the class's hooked ``step``: the fast path skips
         # the wrapper, and falls back to it (``type(self).step``) whenever it is needed.
         self.step = self._step
@@ -110,25 +129,56 @@ class FusedAdam(torch.optim.Adam):
                 and not self._optimizer_step_post_hooks and not _GLOBAL_HOOKS[0]
                 and not _GLOBAL_HOOKS[1])
 
-    def _state_lists(self) -> tuple[list[Tensor], ...] | None:
+    def _slices(self, p: Tensor) -> list[int | None]:
+        split = (self._stack is not None and p.dim() > 0 and p.shape[0] == self._stack
+                 and p[0].numel() % _LANES != 0)
+        return list(range(self._stack)) if split else [None]
+
+    def _init_state(self) -> bool:
+        """Adam's lazy moment init, done here for a stack so its first step is split too."""
+        if self._stack is None:
+            return False
+        for p in self.param_groups[0]["params"]:
+            if not self.state[p]:
+                self.state[p].update(
+                    step=torch.zeros((), dtype=torch.float32, device=p.device),
+                    exp_avg=torch.zeros_like(p, memory_format=torch.preserve_format),
+                    exp_avg_sq=torch.zeros_like(p, memory_format=torch.preserve_format))
+        return True
+
+    def _state_lists(self) -> tuple[list, ...] | None:
         if self._lists is None:
             params = self.param_groups[0]["params"]
-            states = [self.state.get(p) for p in params]
-            if not all(states):
+            if not all(self.state.get(p) for p in params) and not self._init_state():
                 return None  # before the first step: Adam.step creates the moments
-            self._lists = (list(params), [st["exp_avg"] for st in states],
-                           [st["exp_avg_sq"] for st in states], [st["step"] for st in states])
+            where, exp_avgs, exp_avg_sqs, steps = [], [], [], []
+            for p in params:
+                st = self.state[p]
+                for i in self._slices(p):
+                    where.append((p, i))
+                    exp_avgs.append(st["exp_avg"] if i is None else st["exp_avg"][i])
+                    exp_avg_sqs.append(st["exp_avg_sq"] if i is None else st["exp_avg_sq"][i])
+                    steps.append(st["step"])
+            self._lists = (where, exp_avgs, exp_avg_sqs, steps,
+                           [self.state[p]["step"] for p in params])
         return self._lists
 
     def _step(self, closure=None):
         lists = self._state_lists() if closure is None and self._plain() else None
-        grads = [p.grad for p in lists[0]] if lists else []
-        if lists is None or any(g is None for g in grads):
+        missing = lists is not None and any(p.grad is None for p, _ in lists[0])
+        if lists is None or (missing and self._stack is None):
             return type(self).step(self, closure)
-        params, exp_avgs, exp_avg_sqs, steps = lists
+        if missing:  # skip grad-less params, as Adam.step does, and keep the seeds split
+            keep = [k for k, (p, _) in enumerate(lists[0]) if p.grad is not None]
+            lists = (*[[lst[k] for k in keep] for lst in lists[:4]],
+                     [st for p, st in zip(self.param_groups[0]["params"], lists[4],
+                                          strict=True) if p.grad is not None])
+        where, exp_avgs, exp_avg_sqs, steps, own_steps = lists
+        params = [p if i is None else p[i] for p, i in where]
+        grads = [p.grad if i is None else p.grad[i] for p, i in where]
         group = self.param_groups[0]
         beta1, beta2 = group["betas"]
-        torch._foreach_add_(steps, 1)
+        torch._foreach_add_(own_steps, 1)
         torch._fused_adam_(
             params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
             beta1=beta1, beta2=beta2, weight_decay=0.0, eps=group["eps"], maximize=False,
@@ -154,14 +204,15 @@ _GLOBAL_HOOKS = (getattr(_torch_optimizer, "_global_optimizer_pre_hooks", {}),
                  getattr(_torch_optimizer, "_global_optimizer_post_hooks", {}))
 
 
-def adam(params, lr: float) -> torch.optim.Adam:
+def adam(params, lr: float, stack_size: int | None = None) -> torch.optim.Adam:
     """Adam (Kingma & Ba, 2015); the fused kernel where torch has one (~25% faster on CPU).
 
-    Adam is per element, so on stacked weights each seed keeps exactly its own moments.
+    Adam is per element, so on stacked weights each seed keeps exactly its own moments;
+    ``stack_size`` keeps its arithmetic exactly its own too (see :class:`FusedAdam`).
     """
     params = list(params)
     try:
-        return FusedAdam(params, lr=lr, fused=True)
+        return FusedAdam(params, stack_size=stack_size, lr=lr, fused=True)
     except (RuntimeError, TypeError):
         return torch.optim.Adam(params, lr=lr, foreach=True)
 

@@ -8,14 +8,19 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 console = Console()
 err_console = Console(stderr=True)
 
 
 def fail(message: str, code: int = 2) -> None:
-    """Print one red line on stderr and exit non-zero (no traceback)."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    """Print one red line on stderr and exit non-zero (no traceback).
+
+    The message is plain text, never markup: it may quote a hostile mirror's or
+    manifest's words, and a stray '[/]' must print, not crash rich.
+    """
+    err_console.print(Text("error:", style="bold red") + Text(f" {message}"), soft_wrap=True)
     raise typer.Exit(code)
 
 

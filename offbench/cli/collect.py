@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from offbench.cli import app
 from offbench.cli._common import console, err_console, fail, print_json
-from offbench.collect import POLICIES, WriteFailedError, collect
+from offbench.collect import POLICIES, WriteFailedError, check_request, collect
 
 
 def split_pairs(pairs: list[str]) -> dict[str, str]:
@@ -87,6 +87,7 @@ def collect_cmd(
 
 def _collect_with_progress(env: str, policy: str, steps: int, seed: int, dataset_id: str,
                            options: dict[str, str], quiet: bool) -> str:
+    check_request(steps, seed, dataset_id)  # a bad id or target is refused before any bar
     with Progress(
         TextColumn("[bold]collect"),
         BarColumn(),

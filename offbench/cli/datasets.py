@@ -5,7 +5,9 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
+from rich.text import Text
 
 from offbench.cli import datasets_app
 from offbench.cli._common import console, fail, print_json
@@ -28,20 +30,17 @@ def list_cmd(
     if json_out:
         print_json(rows)
         return
-    table = Table(title=f"datasets (store: {store.datasets_root()})")
+    table = Table(title=Text(f"datasets (store: {store.datasets_root()})"))
     for col in ("id", "env", "steps", "episodes", "size", "status"):
         table.add_column(col, justify="right" if col in ("steps", "episodes", "size") else "left")
     for r in rows:
         size = f"{r['size'] / 1e6:.2f} MB" if r.get("size") else ""
         status = r["status"] + (f": {'; '.join(r['problems'])}" if r.get("problems") else "")
-        table.add_row(
-            r["id"],
-            str(r.get("env_id") or ""),
-            str(r.get("total_steps") or ""),
-            str(r.get("total_episodes") or ""),
-            size,
-            status,
-        )
+        # Ids, statuses and metadata may come from a hostile mirror or manifest: shown
+        # as plain text, never parsed as rich markup (a stray '[/]' would crash the table).
+        cells = (r["id"], r.get("env_id") or "", r.get("total_steps") or "",
+                 r.get("total_episodes") or "", size, status)
+        table.add_row(*(Text(str(c)) for c in cells))
     console.print(table)
     if not rows:
         console.print("no datasets yet: `offbench collect ...` or `offbench download ID`")
@@ -65,9 +64,12 @@ def _info(did: str) -> dict:
         ds = store.load_installed(did, check=False)
         manifest = store.load_manifest(store.dataset_dir(did), did)
         rets = ds.episode_returns
+        # Shown, not trusted: info must describe a damaged dataset too, and say so.
+        problems = store.verify(did)
         return {
             "id": did,
             "installed": True,
+            "status": "DAMAGED: " + "; ".join(problems) if problems else "verified",
             "path": str(store.dataset_dir(did)),
             "files": manifest["files"],
             "metadata": manifest.get("metadata", {}),
@@ -93,15 +95,16 @@ def _info_table(did: str, info: dict) -> Table:
     """The info as a two-column table; metadata is the dataset's own, so every value is
     shown as text rather than trusted to have a type."""
     meta = info.get("metadata") if isinstance(info.get("metadata"), dict) else {}
-    table = Table(title=did, show_header=False)
+    table = Table(title=Text(did), show_header=False)
     table.add_column("field", style="bold")
     table.add_column("value")
 
     def add(k, v):
         if v is not None and v != "":
-            table.add_row(k, str(v))
+            table.add_row(k, Text(str(v)))
 
     add("installed", info["installed"])
+    add("status", info.get("status"))
     add("path", info.get("path"))
     add("env", meta.get("env_id"))
     add("steps", meta.get("total_steps") or info.get("total_steps"))
@@ -159,9 +162,10 @@ def verify_cmd(
     else:
         for i, problems in results.items():
             if problems:
-                console.print(f"[red]DAMAGED[/] {i}: {'; '.join(problems)}", soft_wrap=True)
+                console.print(f"[red]DAMAGED[/] {escape(i)}: {escape('; '.join(problems))}",
+                              soft_wrap=True)
             else:
-                console.print(f"[green]ok[/] {i}")
+                console.print(f"[green]ok[/] {escape(i)}")
         if not results:
             console.print("no datasets installed")
     if any(results.values()):
@@ -198,4 +202,4 @@ def export_cmd(
     from offbench.data.minari_io import export_to_minari, minari_root
 
     target = export_to_minari(load_dataset(dataset_id), minari_id)
-    console.print(f"wrote Minari dataset {target} under {minari_root()}")
+    console.print(f"wrote Minari dataset {target} under {minari_root()}", markup=False)

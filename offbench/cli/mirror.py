@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     DownloadColumn,
@@ -36,7 +37,7 @@ def download_cmd(
     """
     remote = remote or mirror.default_remote()
     with Progress(
-        TextColumn(f"[bold]download[/] {dataset_id}"), BarColumn(), DownloadColumn(),
+        TextColumn(f"[bold]download[/] {escape(dataset_id)}"), BarColumn(), DownloadColumn(),
         TransferSpeedColumn(), TimeRemainingColumn(),
         console=console, disable=json_out, transient=True,
     ) as progress:
@@ -53,8 +54,8 @@ def download_cmd(
     if json_out:
         print_json(result)
     else:
-        console.print(f"[green]installed[/] {result['id']} ({result['size']:,} bytes, "
-                      f"sha256 {result['sha256'][:16]}… verified) at {path}")
+        console.print(f"[green]installed[/] {escape(result['id'])} ({result['size']:,} bytes, "
+                      f"sha256 {result['sha256'][:16]}… verified) at {escape(str(path))}")
 
 
 @datasets_app.command("publish")
@@ -66,9 +67,11 @@ def publish_cmd(
 ) -> None:
     """Write installed datasets into a mirror folder (index.json plus files)."""
     root = mirror.publish(dataset_ids, to)
+    dataset_ids = sorted(set(dataset_ids))
     if json_out:
-        print_json({"mirror": str(root), "published": sorted(dataset_ids)})
+        print_json({"mirror": str(root), "published": dataset_ids})
     else:
-        console.print(f"[green]published[/] {len(dataset_ids)} dataset(s) to {root}; serve it "
-                      f"e.g. with `python -m http.server -d {root}` and "
+        where = escape(str(root))  # --to is the user's path: shown, not parsed as markup
+        console.print(f"[green]published[/] {len(dataset_ids)} dataset(s) to {where}; serve "
+                      f"it e.g. with `python -m http.server -d {where}` and "
                       "`offbench download ID --remote http://HOST:8000`")

@@ -57,14 +57,15 @@ def dataset_rows(remote: str | None = None) -> list[dict]:
     if remote is not None:
         from offbench.data.mirror import fetch_index
 
-        offered = fetch_index(remote).get("datasets", {})
+        # Every entry checked: a damaged mirror is one line naming the bad entry.
+        offered = fetch_index(remote)["datasets"]
     else:
         offered = catalog_entries()
     rows: dict[str, dict] = {}
     for did, entry in offered.items():
         rows[did] = _offered_row(did, entry)
     for entry in store.scan():
-        _merge_store_row(rows, entry, offered.get(entry.id))
+        _merge_store_row(rows, entry, offered.get(entry.id), remote)
     for did in local_minari_ids():
         rows.setdefault(did, {"id": did, "standard": False, "status": "minari (local)"})
     return [rows[k] for k in sorted(rows)]
@@ -90,7 +91,7 @@ def _offered_row(did: str, entry) -> dict:
     return row
 
 
-def _merge_store_row(rows: dict[str, dict], entry, std: dict | None) -> None:
+def _merge_store_row(rows: dict[str, dict], entry, std, remote: str | None) -> None:
     """The store's view of one dataset folder (installed, damaged or unreadable)."""
     from offbench.data import store
 
@@ -112,8 +113,9 @@ def _merge_store_row(rows: dict[str, dict], entry, std: dict | None) -> None:
     )
     if problems:
         row["problems"] = problems
-    if std and not problems and isinstance(std.get("files"), dict):
-        std_sha = {n: f.get("sha256") for n, f in std["files"].items() if isinstance(f, dict)}
-        mine = {n: f["sha256"] for n, f in manifest["files"].items()}
-        if std_sha and std_sha != mine:
-            row["status"] = "installed, differs from catalog"
+    if isinstance(std, dict) and not problems and isinstance(std.get("files"), dict):
+        # Only data.h5 is compared: a mirror lists manifest.json too, the catalog does not.
+        listed = std["files"].get(store.DATA_FILE)
+        listed = listed.get("sha256") if isinstance(listed, dict) else None
+        if listed and listed.lower() != manifest["files"][store.DATA_FILE]["sha256"]:
+            row["status"] = "installed, differs from " + ("mirror" if remote else "catalog")

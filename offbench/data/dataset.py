@@ -122,7 +122,7 @@ def check_env_fields(meta: dict[str, Any], where: str) -> None:
         try:
             parsed = json.loads(spec) if isinstance(spec, str) else spec
             ids.append(("env_spec id", parsed.get("id")))
-        except (ValueError, AttributeError):
+        except (ValueError, AttributeError, RecursionError):
             raise DamagedDataError(f"{where}: env_spec is not a JSON object") from None
     for key, value in ids:
         if value is None:

@@ -114,6 +114,20 @@ def read_checked(
 
     ``where`` names the file in messages (default: its path).
     """
+    arrays, meta, obs_space, act_space = _read(path, max_bytes, where, arrays=True)
+    check_arrays(arrays, obs_space, act_space, where=where or str(path))
+    _check_counts(meta, arrays, where or str(path))
+    return arrays, meta, obs_space, act_space
+
+
+def check_layout(path: Path, *, where: str | None = None) -> None:
+    """The checks of :func:`read_checked` that need no array data (file, tags, storage,
+    metadata, spaces, shapes): cheap enough for every ``list``, and enough to tell a
+    file that is not a dataset, or is truncated, from a sound one."""
+    _read(path, None, where, arrays=False)
+
+
+def _read(path: Path, max_bytes: int | None, where: str | None, *, arrays: bool):
     path = Path(path)
     name = where or str(path)
     cap = max_dataset_bytes() if max_bytes is None else max_bytes
@@ -124,7 +138,7 @@ def read_checked(
             obs_space = parse_space(meta.get("observation_space"), f"{name}: observation space")
             act_space = parse_space(meta.get("action_space"), f"{name}: action space")
             _check_shapes(f, name, obs_space)
-            arrays = {a: f[a][()] for a in ARRAYS}
+            data = {a: f[a][()] for a in ARRAYS} if arrays else {}
     except (DamagedDataError, InvalidInputError):
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
@@ -134,9 +148,7 @@ def read_checked(
         ) from None
     if not isinstance(act_space, gym.spaces.Discrete):
         raise DamagedDataError(f"{name}: action space {act_space} is not Discrete")
-    check_arrays(arrays, obs_space, act_space, where=name)
-    _check_counts(meta, arrays, name)
-    return arrays, meta, obs_space, act_space
+    return data, meta, obs_space, act_space
 
 
 def read_h5(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -232,7 +244,7 @@ def _metadata(f: h5py.File, path: str) -> dict[str, Any]:
     raw = f.attrs["metadata"]
     try:
         meta = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):
         meta = None
     if not isinstance(raw, (str, bytes)) or not isinstance(meta, dict):
         raise DamagedDataError(f"{path}: its metadata is not a JSON object")
@@ -266,7 +278,7 @@ def parse_space(raw: Any, where: str) -> gym.spaces.Space:
             return gym.spaces.Box(low.reshape(shape) if low.size > 1 else low.item(),
                                   high.reshape(shape) if high.size > 1 else high.item(),
                                   tuple(shape), dtype)
-    except (ValueError, TypeError, OverflowError, AttributeError):
+    except (ValueError, TypeError, OverflowError, AttributeError, RecursionError):
         pass
     raise DamagedDataError(f"{where} is missing or is not a valid Box or Discrete space")
 

@@ -13,6 +13,7 @@ import contextlib
 import errno
 import itertools
 import os
+import stat
 import threading
 import warnings
 from collections.abc import Iterator
@@ -32,6 +33,8 @@ _NAMESPACE_FILE = "namespace_metadata.json"  # Minari's marker of a namespace fo
 _READ_ERRORS = (OSError, KeyError, ValueError, TypeError, IndexError, AttributeError,
                 RuntimeError)
 _ENV_LOCK = threading.Lock()
+_MAX_DEPTH = 8  # folders below Minari's root (namespaces) and below a dataset's folder
+_MAX_JSON_BYTES = 4 << 20
 
 
 def minari_root() -> Path:
@@ -47,17 +50,56 @@ def local_minari_ids() -> list[str]:
     root = minari_root()
     ids: list[str] = []
 
-    def walk(folder: Path, rel: str) -> None:
-        if rel and (folder / "data").is_dir():
-            ids.append(rel)
+    def walk(folder: Path, rel: str, depth: int) -> None:
+        try:
+            if rel and (folder / "data").is_dir():
+                ids.append(rel)
+                return
+            children = sorted(folder.iterdir())
+        except OSError:
+            # Unreadable: listed (when it may be a dataset) so loading it says why,
+            # never a failure of the whole listing.
+            if rel:
+                ids.append(rel)
             return
-        for child in sorted(folder.iterdir()):
-            if child.is_dir() and not child.is_symlink() and not child.name.startswith("."):
-                walk(child, f"{rel}/{child.name}" if rel else child.name)
+        for child in children:
+            if (depth < _MAX_DEPTH and child.is_dir() and not child.is_symlink()
+                    and not child.name.startswith(".")):
+                walk(child, f"{rel}/{child.name}" if rel else child.name, depth + 1)
 
     if root.is_dir():
-        walk(root, "")
+        walk(root, "", 0)
     return sorted(ids)
+
+
+def _check_files(minari_id: str) -> None:
+    """Before Minari opens anything: the dataset folder holds only folders and regular
+    files of sane sizes (a FIFO or a link to /dev/zero as metadata.json would hang the
+    reader, a huge one fill the memory)."""
+    from offbench.data.hdf5 import max_dataset_bytes
+
+    folder = minari_root().joinpath(*minari_id.split("/"))
+    cap, total, stack = max_dataset_bytes(), 0, [(folder, 0)]
+    while stack:
+        here, depth = stack.pop()
+        try:
+            entries = list(os.scandir(here))
+        except OSError as exc:
+            raise _damaged(minari_id, f"{here.name} cannot be read ({exc.strerror})") from None
+        for e in entries:
+            st = e.stat(follow_symlinks=False)
+            name = Path(e.path).relative_to(folder).as_posix()
+            if e.is_dir(follow_symlinks=False) and depth < _MAX_DEPTH:
+                stack.append((Path(e.path), depth + 1))
+            elif not e.is_file(follow_symlinks=False):
+                raise _damaged(minari_id, f"{name} is not a regular file (a link, device, "
+                               "pipe or a folder nested too deep)")
+            elif e.name.endswith(".json") and st.st_size > _MAX_JSON_BYTES:
+                raise _damaged(minari_id, f"{name} is over {_MAX_JSON_BYTES:,} bytes")
+            total += st.st_size
+    if total > cap:
+        raise _damaged(minari_id, f"it holds {total:,} bytes, over the cap of {cap:,} (raise "
+                       "OFFBENCH_MAX_DATASET_BYTES if you trust it)")
 
 
 def check_minari_id(minari_id: str) -> str:
@@ -83,6 +125,7 @@ def export_to_minari(ds: Dataset, minari_id: str | None = None) -> str:
     """Write ``ds`` as a Minari dataset; returns the Minari id."""
     target = check_minari_id(minari_id or ds.id)
     root = minari_root()
+    _check_root(root)
     final = root.joinpath(*target.split("/"))
     if os.path.lexists(final):
         raise _exists(target)
@@ -97,6 +140,22 @@ def export_to_minari(ds: Dataset, minari_id: str | None = None) -> str:
             _create(target, buffers, ds, refs)
         _move_into_place(staged, root, target)
     return target
+
+
+def _check_root(root: Path) -> None:
+    """Minari's root, or its nearest existing ancestor, must be a folder: one clear line
+    before any work, not a traceback from the staging folder."""
+    for p in (root, *root.parents):
+        try:
+            st = os.stat(p)
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        if not stat.S_ISDIR(st.st_mode):
+            raise InvalidInputError(
+                f"cannot export to Minari's folder {root}: {p} is a file, not a folder; "
+                "point MINARI_DATASETS_PATH at a folder"
+            )
+        return
 
 
 def _exists(target: str) -> OffbenchError:
@@ -199,6 +258,7 @@ def load_minari(minari_id: str) -> Dataset:
     """Load a local Minari dataset into offbench's flat view; a damaged one is one line."""
     import minari
 
+    _check_files(minari_id)
     try:
         mds = minari.load_dataset(minari_id)
     except FileNotFoundError:

@@ -49,7 +49,7 @@ from offbench.errors import (
 )
 
 __all__ = ["FILES", "INDEX", "bundled_mirror", "check_entry", "default_remote", "download",
-           "fetch_index", "max_download_bytes", "publish"]
+           "fetch_index", "max_download_bytes", "publish", "read_index"]
 
 INDEX = "index.json"
 FILES = (store.DATA_FILE, store.MANIFEST)
@@ -85,12 +85,20 @@ def max_download_bytes() -> int:
     return value
 
 
+def _split(remote: str) -> urllib.parse.SplitResult:
+    try:
+        return urllib.parse.urlsplit(remote)
+    except ValueError as exc:
+        raise InvalidInputError(f"mirror {_short(remote)} is not a valid URL ({exc}); use "
+                                "http://HOST/PATH, file:///PATH or a directory path") from None
+
+
 def _is_http(remote: str) -> bool:
-    return urllib.parse.urlsplit(remote).scheme in ("http", "https")
+    return _split(remote).scheme in ("http", "https")
 
 
 def _local_root(remote: str) -> Path:
-    parts = urllib.parse.urlsplit(remote)
+    parts = _split(remote)
     if parts.scheme == "file":
         return Path(urllib.request.url2pathname(parts.path))
     if parts.scheme and len(parts.scheme) > 1:  # one letter is a Windows drive
@@ -119,13 +127,13 @@ def _safe_rel(rel: Any) -> bool:
 def fetch_index(remote: str | None = None) -> dict[str, Any]:
     """The mirror's ``index.json`` with every entry checked; a broken mirror is one line."""
     remote = remote or default_remote()
-    index = _read_index(remote)
+    index = read_index(remote)
     for did, entry in index["datasets"].items():
         check_entry(remote, did, entry)
     return index
 
 
-def _read_index(remote: str) -> dict[str, Any]:
+def read_index(remote: str) -> dict[str, Any]:
     """The index's top level (a ``datasets`` table), entries unchecked."""
     try:
         if _is_http(remote):
@@ -149,7 +157,7 @@ def _read_index(remote: str) -> dict[str, Any]:
         )
     try:
         index = json.loads(raw)
-    except ValueError:
+    except (ValueError, RecursionError):
         raise DamagedDataError(
             f"{INDEX} of mirror '{remote}' is not valid JSON; the mirror is damaged: "
             "republish it or use another mirror"
@@ -204,8 +212,9 @@ def _check_file_info(info: Any, name: str, did: str, bad) -> dict[str, Any]:
     if not isinstance(info, dict):
         raise bad(f"a {name} entry that is not a table")
     size, sha, rel = info.get("size"), info.get("sha256"), info.get("path")
-    if isinstance(size, bool) or not isinstance(size, int) or size < 0:
-        raise bad(f"a {name} size of {_short(size)} (expected a whole number of bytes >= 0)")
+    if isinstance(size, bool) or not isinstance(size, int) or not 0 <= size <= store.MAX_FILE_BYTES:
+        raise bad(f"a {name} size of {_short(size)} (expected a whole number of bytes, 0 to "
+                  f"{store.MAX_FILE_BYTES:,})")
     if not isinstance(sha, str) or not _SHA256.fullmatch(sha):
         raise bad(f"a {name} sha256 of {_short(sha)} (expected 64 hex digits)")
     if rel is None:
@@ -232,7 +241,7 @@ def _urlopen(remote: str, url: str, offset: int = 0):
                 "and what it offers with `offbench datasets list --remote URL`"
             ) from None
         raise OffbenchError(f"mirror '{remote}' answered HTTP {exc.code} for {url}") from None
-    except (urllib.error.URLError, OSError, http.client.HTTPException) as exc:
+    except (urllib.error.URLError, OSError, http.client.HTTPException, ValueError) as exc:
         raise OffbenchError(
             f"cannot reach mirror '{remote}' ({_why(exc)}); check the URL or your network, "
             "or use the bundled mirror (no --remote)"
@@ -286,7 +295,7 @@ def download(
     did = str(parse_id(dataset_id))
     rel = relative_path(did)
     remote = remote or default_remote()
-    offered = _read_index(remote)["datasets"]
+    offered = read_index(remote)["datasets"]
     if did not in offered:
         raise UnknownIdError(
             f"mirror '{remote}' does not offer '{did}'.{did_you_mean(did, offered)} "
@@ -302,6 +311,7 @@ def download(
                 "higher if you trust this mirror"
             )
     expected = _expected_hashes(did, files)
+    store.check_writable()  # an unusable home is one clear line before the first byte
     lock_dir = fs.make_dirs(store.offbench_home() / "downloads")
     # Two downloads of one id must not write the same .part files at once.
     with FileLock(str(lock_dir / (rel.replace("/", "__") + ".lock"))):
@@ -389,7 +399,7 @@ def _check_manifest(did: str, remote: str, parts: Path, expected: dict[str, str]
         manifest = json.loads((parts / f"{store.MANIFEST}.part").read_text())
         data_sha = manifest["files"][store.DATA_FILE]["sha256"]
         ok = manifest["id"] == did and data_sha == expected[store.DATA_FILE]
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, RecursionError):
         ok = False
     if not ok:
         raise DamagedDataError(
@@ -532,7 +542,7 @@ def publish(dataset_ids: list[str], to: str | Path) -> Path:
     entries. Modes follow the umask (0644/0755 under 022), so any static server can serve it.
     """
     root = Path(to).expanduser()
-    ids = [str(parse_id(d)) for d in dataset_ids]
+    ids = list(dict.fromkeys(str(parse_id(d)) for d in dataset_ids))
     for did in ids:
         if not store.is_installed(did):
             raise UnknownIdError(

@@ -32,7 +32,7 @@ from filelock import FileLock
 from minari.serialization import serialize_space
 
 from offbench.data.dataset import Dataset, next_observations_from
-from offbench.data.hdf5 import ARRAYS, read_checked, write_h5
+from offbench.data.hdf5 import ARRAYS, check_layout, read_checked, write_h5
 from offbench.data.ids import MAX_SEGMENTS, DatasetId, join_under, parse_id
 from offbench.data.integrity import check_arrays
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
@@ -42,6 +42,8 @@ from offbench.fs import staging_dir as fs_staging_dir
 DATA_FILE = "data.h5"
 MANIFEST = "manifest.json"
 MAX_MANIFEST_BYTES = 4 << 20
+# No real file is this big; a larger size is a hostile or garbled manifest.
+MAX_FILE_BYTES = 1 << 50
 _FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,99}$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 
@@ -175,8 +177,8 @@ def load_manifest(folder: Path, dataset_id: str | None = None) -> dict[str, Any]
         raise DamagedDataError(f"its manifest is over {MAX_MANIFEST_BYTES:,} bytes")
     try:
         manifest = json.loads(raw)
-    except (ValueError, UnicodeDecodeError):
-        raise DamagedDataError("its manifest is empty or not JSON") from None
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        raise DamagedDataError("its manifest is empty, not JSON or nested absurdly deep") from None
     _check_manifest(manifest, dataset_id)
     return manifest
 
@@ -198,9 +200,10 @@ def _check_manifest(m: Any, dataset_id: str | None) -> None:
                                    "of files inside the dataset folder are allowed")
         size = info.get("size") if isinstance(info, dict) else None
         sha = info.get("sha256") if isinstance(info, dict) else None
-        if not (isinstance(size, int) and not isinstance(size, bool) and size >= 0
-                and isinstance(sha, str) and _SHA256.match(sha)):
-            raise DamagedDataError(f"its manifest entry for {name} needs a size and a sha256")
+        if not (isinstance(size, int) and not isinstance(size, bool)
+                and 0 <= size <= MAX_FILE_BYTES and isinstance(sha, str) and _SHA256.match(sha)):
+            raise DamagedDataError(f"its manifest entry for {name} needs a size (0 to "
+                                   f"{MAX_FILE_BYTES:,} bytes) and a sha256")
     if not isinstance(m.get("metadata", {}), dict):
         raise DamagedDataError("its manifest metadata is not an object")
 
@@ -470,9 +473,11 @@ def verify(dataset_id: str, content: bool = False) -> list[str]:
     except DamagedDataError as exc:
         return [str(exc)]
     problems = _file_problems(path, manifest)
-    if content and not problems:
+    if not problems:
+        # Without ``content``, still the array-free layout check: a file that hashes
+        # right but is not a dataset (or is truncated) must not be called verified.
         try:
-            read_checked(path / DATA_FILE, where=DATA_FILE)
+            (read_checked if content else check_layout)(path / DATA_FILE, where=DATA_FILE)
         except DamagedDataError as exc:
             problems.append(str(exc))
     return problems

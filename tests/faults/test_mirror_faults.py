@@ -460,3 +460,87 @@ def test_damaged_minari_dataset_is_one_line_naming_why(case):
     if case == "truncated-file":  # the same from a real process
         proc = run_subprocess("datasets", "info", "ab/broken-v0")
         one_line_failure(proc, "ab/broken-v0 is damaged")
+
+
+# ---- auditor's regressions -------------------------------------------------------------
+
+
+def test_list_remote_of_the_mirror_a_dataset_came_from_says_verified(mirror_root):
+    """The mirror lists manifest.json too: only data.h5 is compared, so a faithful copy is
+    not called different."""
+    assert run("download", DID, "--remote", str(mirror_root)).exit_code == 0
+    r = run("datasets", "list", "--remote", str(mirror_root), "--json")
+    assert r.exit_code == 0, r.output
+    assert {x["id"]: x["status"] for x in json.loads(r.output)}[DID] == "installed, verified"
+
+
+@pytest.mark.parametrize("case", ["deep-json", "huge-size", "markup"])
+def test_hostile_index_is_one_line_from_a_real_process(mirror_root, case):
+    if case == "deep-json":
+        (mirror_root / "index.json").write_text("[" * 100_000 + "]" * 100_000)
+    elif case == "huge-size":
+        edit_index(mirror_root, lambda d: d[DID]["files"]["data.h5"].update(size=10**40))
+    else:
+        edit_index(mirror_root, lambda d: d.update({"x[/]y": d[DID]}))
+    proc = run_subprocess("datasets", "list", "--remote", mirror_root, timeout=60)
+    one_line_failure(proc, "index.json")
+    assert store_snapshot() == {}
+
+
+def test_download_into_a_home_that_is_a_file_is_one_line(mirror_root, tmp_path):
+    home = tmp_path / "home-file"
+    home.write_text("x")
+    one_line_failure(run_subprocess("download", DID, "--remote", mirror_root, home=home),
+                     "is a file")
+    assert home.read_text() == "x"
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "oversized"])
+def test_minari_metadata_that_is_not_a_small_regular_file_neither_hangs_nor_loads(kind):
+    make_minari("ab/odd-v0")
+    meta = minari_root() / "ab" / "odd-v0" / "data" / "metadata.json"
+    meta.unlink()
+    if kind == "fifo":
+        os.mkfifo(meta)
+    elif kind == "dev-zero":
+        meta.symlink_to("/dev/zero")
+    else:
+        meta.write_text('"' + "x" * (5 << 20) + '"')
+    proc = run_subprocess("datasets", "info", "ab/odd-v0", timeout=60)
+    one_line_failure(proc, "Minari dataset ab/odd-v0 is damaged")
+    assert "metadata.json" in proc.stdout + proc.stderr
+
+
+def test_unreadable_minari_folder_does_not_break_list(monkeypatch):
+    make_minari("ab/fine-v0")
+    make_minari("ab/locked-v0")
+    locked = minari_root() / "ab" / "locked-v0"
+    real_iterdir, real_is_dir = Path.iterdir, Path.is_dir
+
+    def deny(path, inside_only):
+        # A chmod-000 folder: its own stat works, reading it or anything below does not.
+        if str(path).startswith(str(locked)) and not (inside_only and path == locked):
+            raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(Path, "is_dir", lambda p: deny(p, True) or real_is_dir(p))
+    monkeypatch.setattr(Path, "iterdir", lambda p: deny(p, False) or real_iterdir(p))
+    r = run("datasets", "list", "--json")
+    assert r.exit_code == 0, r.output
+    assert {"ab/fine-v0", "ab/locked-v0"} <= {x["id"] for x in json.loads(r.output)}
+
+
+def test_export_into_a_minari_path_that_is_a_file_is_one_line(tmp_path):
+    install_random_dataset(DID, steps=300)
+    blocker = tmp_path / "minari-file"
+    blocker.write_text("x")
+    proc = run_subprocess("datasets", "export", DID, "--to-minari", "--minari-id", "ab/x-v0",
+                          env={"MINARI_DATASETS_PATH": str(blocker)})
+    one_line_failure(proc, "is a file, not a folder")
+    assert blocker.read_text() == "x"
+
+
+@pytest.mark.parametrize("remote", ["http://[::1", "https://[zz]/", "http://127.0.0.1:abc/"])
+def test_a_malformed_mirror_url_is_one_line(remote):
+    one_line_error(run("datasets", "list", "--remote", remote), remote)
+    one_line_error(run("download", DID, "--remote", remote), remote)
+    assert store_snapshot() == {}

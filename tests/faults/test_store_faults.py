@@ -539,3 +539,77 @@ def test_store_files_are_world_readable_under_umask_022():
         assert stat.S_IMODE(d.stat().st_mode) == 0o755, d
     for f in folder.iterdir():
         assert stat.S_IMODE(f.stat().st_mode) == 0o644, f
+
+
+# ---- auditor's regressions: hostile manifests and files seen from the outside ----------
+
+
+def _rehash(did: str, data: bytes) -> None:
+    """Replace a dataset's data.h5 and make its manifest agree, as a careful attacker would."""
+    import hashlib
+
+    folder = store.dataset_dir(did)
+    (folder / "data.h5").write_bytes(data)
+    m = json.loads((folder / "manifest.json").read_text())
+    m["files"]["data.h5"] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+    (folder / "manifest.json").write_text(json.dumps(m))
+
+
+@pytest.mark.parametrize("case", ["not-hdf5", "truncated", "empty"])
+def test_list_never_calls_a_file_that_is_not_a_dataset_verified(case):
+    write_hand_built("t/good-v0")
+    write_hand_built("t/bad-v0")
+    data = (store.dataset_dir("t/bad-v0") / "data.h5").read_bytes()
+    _rehash("t/bad-v0", {"not-hdf5": b"not hdf5 " * 100, "truncated": data[: len(data) // 2],
+                         "empty": b""}[case])
+    proc = run_subprocess("datasets", "list", "--json", timeout=90)
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["id"]: r["status"] for r in json.loads(proc.stdout) if r["id"].startswith("t/")}
+    assert rows == {"t/good-v0": "installed, verified", "t/bad-v0": "DAMAGED"}
+    info = run("datasets", "info", "t/bad-v0")
+    one_line_error(info, "t/bad-v0 is damaged")
+
+
+def test_deeply_nested_or_oversized_manifest_is_damaged_not_a_traceback():
+    write_hand_built("t/good-v0")
+    write_hand_built("t/deep-v0")
+    write_hand_built("t/huge-v0")
+    (store.dataset_dir("t/deep-v0") / "manifest.json").write_text("[" * 100_000 + "]" * 100_000)
+    folder = store.dataset_dir("t/huge-v0")
+    m = json.loads((folder / "manifest.json").read_text())
+    m["files"]["data.h5"]["size"] = 10**30
+    (folder / "manifest.json").write_text(json.dumps(m))
+    for args in (("datasets", "list"), ("datasets", "verify")):
+        proc = run_subprocess(*args, timeout=90)
+        text = proc.stdout + proc.stderr
+        assert "Traceback" not in text and proc.returncode == (1 if "verify" in args else 0), text
+        assert "t/deep-v0" in text and "t/huge-v0" in text and "t/good-v0" in text
+    verify = run_subprocess("datasets", "verify", timeout=90).stdout
+    assert "DAMAGED t/deep-v0" in verify and "DAMAGED t/huge-v0" in verify
+    one_line_failure(run_subprocess("datasets", "info", "t/deep-v0"), "t/deep-v0 is damaged")
+
+
+def test_rich_markup_in_a_manifest_is_shown_as_text_not_a_traceback():
+    write_hand_built("t/good-v0")
+    write_hand_built("t/mark-v0")
+    folder = store.dataset_dir("t/mark-v0")
+    m = json.loads((folder / "manifest.json").read_text())
+    m["id"] = "[/][bold red]x[/bold red]"
+    (folder / "manifest.json").write_text(json.dumps(m))
+    for args, code in ((("datasets", "list"), 0), (("datasets", "verify"), 1)):
+        proc = run_subprocess(*args, timeout=90, env={"COLUMNS": "400"})
+        text = proc.stdout + proc.stderr
+        assert proc.returncode == code and "Traceback" not in text, text
+        assert "[/][bold red]x" in " ".join(text.split())
+
+
+def test_info_of_a_damaged_dataset_says_damaged():
+    write_hand_built("t/odd-v0")
+    folder = store.dataset_dir("t/odd-v0")
+    m = json.loads((folder / "manifest.json").read_text())
+    m["files"]["pipe"] = dict(m["files"]["data.h5"])
+    (folder / "manifest.json").write_text(json.dumps(m))
+    os.mkfifo(folder / "pipe")
+    proc = run_subprocess("datasets", "info", "t/odd-v0", "--json", timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["status"].startswith("DAMAGED: pipe is not a regular file")
