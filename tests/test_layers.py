@@ -108,11 +108,13 @@ def test_the_checker_sees_a_cycle(monkeypatch):
 
 
 def test_functions_fit_on_a_screen():
+    # The package and its tests (bench/ and scripts/ are allowed longer scripts).
+    paths = [*MODULES.values(), *Path(__file__).resolve().parent.rglob("*.py")]
     long = []
-    for name, path in MODULES.items():
+    for path in paths:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 lines = node.end_lineno - node.lineno + 1
                 if lines > MAX_FUNCTION_LINES:
-                    long.append(f"{name}.{node.name}: {lines} lines")
+                    long.append(f"{path.name}:{node.name}: {lines} lines")
     assert not long, long
