@@ -9,6 +9,11 @@ time of each collection.
     python scripts/build_catalog.py                    # everything (about 20 min on one core)
     python scripts/build_catalog.py --home scratch/catalog-home   # keep/reuse the store
     python scripts/build_catalog.py --home H --only cartpole,acrobot/medium   # re-collect some
+    python scripts/build_catalog.py --update offbench/gridworld/full-v1,...   # add only these
+
+``--update`` collects just the named ids and merges them into the existing ``datasets/``: the
+other entries' files stay byte for byte, their catalog entries only gain fields (such as
+``superseded_by``), and ``index.json``, ``catalog.json`` and ``README.md`` are rewritten whole.
 
 Collections are seeded: on the same machine and package versions a rerun gives the same bytes.
 """
@@ -52,6 +57,31 @@ COMMANDS.append(
     "offbench collect --env offbench/GridWorld-4x8-v0 --policy gridworld-uniform --steps 10000 "
     "--seed 0 --id offbench/gridworld/random-v0 --opt coverage=0.65"
 )
+# The grid-world datasets of issue 14, each in both observation encodings (same seed, so the
+# same transitions): partial (a longer in-data path, the shortcut out), full, narrow.
+GRID_ENVS = [("offbench/GridWorld-4x8-v0", ""), ("offbench/GridWorld-4x8-rowcol-v0", "-rowcol")]
+GRID_RECIPES = [
+    ("partial", "gridworld-coverage", 10_000, " --opt coverage=0.6"),
+    ("full", "gridworld-coverage", 10_000, " --opt coverage=1.0 --opt detour=false"),
+    ("narrow", "gridworld-noisy-expert", 100, " --opt epsilon=0.2"),
+]
+for _name, _policy, _steps, _opts in GRID_RECIPES:
+    for _env, _suffix in GRID_ENVS:
+        COMMANDS.append(
+            f"offbench collect --env {_env} --policy {_policy} --steps {_steps} --seed 0 "
+            f"--id offbench/gridworld/{_name}{_suffix}-v1{_opts}"
+        )
+# id -> (the id that replaces it, why); recorded in the catalog, the files stay as they are
+SUPERSEDED = {
+    "offbench/gridworld/random-v0": (
+        "offbench/gridworld/partial-v1",
+        "its (state, action) support holds no start-to-goal path (support-optimal return "
+        "-100), so every method scores -100 on it whatever the algorithm; partial-v1 keeps an "
+        "in-data path that is longer than the shortest one",
+    ),
+}
+GRID_POLICIES = ("gridworld-uniform", "gridworld-coverage", "gridworld-noisy-expert")
+ONE_STEP_POLICIES = ("gridworld-uniform", "gridworld-coverage")
 
 def parse_command(command: str) -> dict:
     """The arguments of a recorded ``offbench collect`` command line."""
@@ -71,33 +101,36 @@ def parse_command(command: str) -> dict:
             "seed": int(args["seed"]), "dataset_id": args["id"], "options": args["options"]}
 
 
-def main() -> None:
+def job_policy(command: str) -> str:
+    return parse_command(command)["policy"]
+
+
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--home", help="OFFBENCH_HOME to collect into (default: a temp dir)")
     ap.add_argument("--out", default=str(REPO / "datasets"), help="mirror folder to write")
     ap.add_argument("--only", default="",
                     help="re-collect the ids containing any of these comma-separated texts")
-    args = ap.parse_args()
-    home = Path(args.home or tempfile.mkdtemp(prefix="offbench-catalog-")).resolve()
-    os.environ["OFFBENCH_HOME"] = str(home)
+    ap.add_argument("--update", default="",
+                    help="comma-separated exact ids: collect only these and merge them into "
+                         "the existing catalog, index and README of --out; every other entry "
+                         "and its files stay byte for byte")
+    return ap.parse_args()
 
-    import torch
-    from gymnasium.envs.registration import parse_env_id
 
-    torch.set_num_threads(1)
-    import offbench
+def collect_all(commands: list[str], only: str, home: Path) -> dict:
+    """Collect each command's dataset into the store (reusing installed ones); timings."""
     from offbench.collect import collect
-    from offbench.collect.refscores import normalized, reference_scores
-    from offbench.data import mirror, store
-    from offbench.fs import atomic_write, make_dirs, staging_dir
-    out = Path(args.out).resolve()
+    from offbench.collect.refscores import reference_scores
+    from offbench.data import store
+    from offbench.fs import atomic_write
+
     timings_path = home / "collect_seconds.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
-
-    for command in COMMANDS:
+    for command in commands:
         job = parse_command(command)
         did = job["dataset_id"]
-        if any(t and t in did for t in args.only.split(",")) and store.is_installed(did):
+        if any(t and t in did for t in only.split(",")) and store.is_installed(did):
             store.delete(did)
         if store.is_installed(did):
             print(f"reuse   {did}", flush=True)
@@ -109,65 +142,170 @@ def main() -> None:
         timings[did] = round(time.perf_counter() - t0, 1)
         atomic_write(timings_path, json.dumps(timings, indent=2))
         print(f"        {did}: {timings[did]} s", flush=True)
+    return timings
 
-    ids = [parse_command(c)["dataset_id"] for c in COMMANDS]
+
+def grid_fields(meta: dict) -> dict:
+    """Coverage, encoding and exact support references of a grid-world dataset's recipe."""
+    import numpy as np
+
+    from offbench.envs import make_env
+    from offbench.envs.gridworld import OBSERVATIONS
+    from offbench.envs.support import references
+
+    env = make_env(meta["env_id"])
+    grid, horizon = env.unwrapped, int(env.spec.max_episode_steps)
+    env.close()
+    support = np.zeros((grid.num_cells, grid.action_space.n), dtype=bool)
+    for s, a in meta["recipe"]["pairs"]:
+        support[s, a] = True
+    refs = references(grid, support, horizon)
+    best = refs["support_optimal"]
+    return {
+        "observation": grid.observation,
+        "observation_note": OBSERVATIONS[grid.observation],
+        "coverage": round(refs["coverage"], 4),
+        "pairs_in_dataset": refs["pairs_in_support"],
+        "valid_pairs": refs["valid_pairs"],
+        "shortest_path_length": grid.shortest_path_length(),
+        "support_optimal_return": best["return"],
+        "support_optimal_reaches_goal": best["reaches_goal"],
+        "support_optimal_source": (
+            "offbench: exact best return from the start within the time limit of a policy "
+            "taking only (state, action) pairs in the dataset (offbench.envs.support)"
+        ),
+    }
+
+
+def extra_fields(did: str, entry: dict) -> dict:
+    """Fields beside Minari's: grid-world references, notes, what supersedes what."""
+    extra = {}
+    policy = entry["metadata"]["policy"]
+    if policy in GRID_POLICIES:
+        extra.update(grid_fields(entry["metadata"]))
+    if policy in ONE_STEP_POLICIES:
+        extra["note"] = ("episodes are one-step samples, not trajectories: their mean return "
+                         "is not a policy score")
+    score = entry["normalized_mean_return"]
+    if did.endswith("/expert-v0") and score < 95:
+        extra["note"] = (
+            f"this expert's data scores {score:.1f} normalized: it falls short of the "
+            "documented reference (ref_max_score), and normalized scores stay "
+            "relative to that reference"
+        )
+    if did in SUPERSEDED:
+        extra["superseded_by"], extra["superseded_reason"] = SUPERSEDED[did]
+    return extra
+
+
+def catalog_entry(command: str, did: str, index_entry: dict, timings: dict) -> dict:
+    from gymnasium.envs.registration import parse_env_id
+
+    from offbench.collect.refscores import normalized
+    from offbench.data import store
+
+    ds = store.load_installed(did)
+    meta = index_entry["metadata"]
+    rets = ds.episode_returns
+    refs = {k: meta[k] for k in ("ref_min_score", "ref_min_source", "ref_max_score",
+                                 "ref_max_source")}
+    entry = {
+        "id": did,
+        "env_id": meta["env_id"],
+        "env_version": parse_env_id(meta["env_id"])[2],
+        "total_steps": len(ds),
+        "total_episodes": ds.num_episodes,
+        # the store's files (what `datasets verify` re-hashes), and the manifest apart
+        "files": {store.DATA_FILE: index_entry["files"][store.DATA_FILE]},
+        "manifest": index_entry["files"][store.MANIFEST],
+        **refs,
+        "mean_return": round(float(rets.mean()), 3),
+        "normalized_mean_return": round(normalized(float(rets.mean()), refs), 2),
+        "command": command,
+        "collect_seconds": timings.get(did),
+        "offbench_version": meta.get("versions", {}).get("offbench"),
+        "metadata": meta,
+    }
+    entry.update(extra_fields(did, entry))
+    print(f"{did:40s} {ds.num_episodes:6d} ep  mean {rets.mean():9.2f}  "
+          f"size {index_entry['files']['data.h5']['size']:>9,}", flush=True)
+    return entry
+
+
+def old_files(out: Path) -> tuple[dict, dict]:
+    """(catalog, index) already in ``out``, for an update."""
+    catalog = json.loads((out / "catalog.json").read_text())
+    index = json.loads((out / "index.json").read_text())
+    return catalog, index
+
+
+def build(commands: list[str], update: list[str], timings: dict, staging: Path,
+          out: Path) -> list[Path]:
+    """Write the mirror, catalog and README into ``staging``; the paths to move into ``out``."""
+    import offbench
+    from offbench.data import mirror
+    from offbench.fs import atomic_write
+
+    ids = update or [parse_command(c)["dataset_id"] for c in commands]
+    mirror.publish(ids, staging)
+    index = json.loads((staging / mirror.INDEX).read_text())
+    catalog = {"format": "offbench-catalog/1", "offbench_version": offbench.__version__,
+               "datasets": {}}
+    moves = sorted(staging.iterdir())
+    if update:
+        catalog, old_index = old_files(out)
+        for did in update:
+            old = old_index["datasets"].get(did, {}).get("files", {}).get("data.h5", {})
+            new = index["datasets"][did]["files"]["data.h5"]
+            if old and old["sha256"] != new["sha256"]:
+                raise SystemExit(f"{did} is in {out} with other data; versions are immutable")
+        old_index["datasets"].update(index["datasets"])
+        index = old_index
+        atomic_write(staging / mirror.INDEX, json.dumps(index, indent=2, sort_keys=True) + "\n")
+        moves = [staging / mirror.INDEX] + [staging / did for did in update]
+    by_id = {parse_command(c)["dataset_id"]: c for c in commands}
+    for did in ids:
+        catalog["datasets"][did] = catalog_entry(by_id[did], did, index["datasets"][did],
+                                                 timings)
+    for did, entry in catalog["datasets"].items():
+        if did not in ids:  # kept as it was; only fields are added
+            entry.update({k: v for k, v in extra_fields(did, entry).items() if k not in entry})
+    atomic_write(staging / "catalog.json", json.dumps(catalog, indent=2, sort_keys=True) + "\n")
+    order = [parse_command(c)["dataset_id"] for c in COMMANDS]
+    ordered = {d: catalog["datasets"][d] for d in order if d in catalog["datasets"]}
+    atomic_write(staging / "README.md", readme(ordered))
+    return moves + [staging / "catalog.json", staging / "README.md"]
+
+
+def main() -> None:
+    args = parse_args()
+    home = Path(args.home or tempfile.mkdtemp(prefix="offbench-catalog-")).resolve()
+    os.environ["OFFBENCH_HOME"] = str(home)
+    import torch
+
+    torch.set_num_threads(1)
+    from offbench.fs import make_dirs, staging_dir
+
+    out = Path(args.out).resolve()
+    update = [d for d in args.update.split(",") if d]
+    known = {parse_command(c)["dataset_id"]: c for c in COMMANDS}
+    unknown = [d for d in update if d not in known]
+    if unknown:
+        raise SystemExit(f"--update: not in COMMANDS: {', '.join(unknown)}")
+    commands = [known[d] for d in update] if update else COMMANDS
+    timings = collect_all(commands, args.only, home)
     # in scratch/, on the same filesystem as out, so the moves below are renames
     with staging_dir(REPO / "scratch", "catalog") as staging:
-        mirror.publish(ids, staging)
-        index = json.loads((staging / mirror.INDEX).read_text())
-        catalog = {"format": "offbench-catalog/1", "offbench_version": offbench.__version__,
-                   "datasets": {}}
-        for command, did in zip(COMMANDS, ids, strict=True):
-            ds = store.load_installed(did)
-            meta = index["datasets"][did]["metadata"]
-            rets = ds.episode_returns
-            refs = {k: meta[k] for k in ("ref_min_score", "ref_min_source", "ref_max_score",
-                                         "ref_max_source")}
-            catalog["datasets"][did] = {
-                "id": did,
-                "env_id": meta["env_id"],
-                "env_version": parse_env_id(meta["env_id"])[2],
-                "total_steps": len(ds),
-                "total_episodes": ds.num_episodes,
-                # the store's files (what `datasets verify` re-hashes), and the manifest apart
-                "files": {store.DATA_FILE: index["datasets"][did]["files"][store.DATA_FILE]},
-                "manifest": index["datasets"][did]["files"][store.MANIFEST],
-                **refs,
-                "mean_return": round(float(rets.mean()), 3),
-                "normalized_mean_return": round(normalized(float(rets.mean()), refs), 2),
-                "command": command,
-                "collect_seconds": timings.get(did),
-                "offbench_version": meta.get("versions", {}).get("offbench"),
-                "metadata": meta,
-            }
-            if job_policy(command) == "gridworld-uniform":
-                catalog["datasets"][did]["note"] = (
-                    "episodes are one-step samples, not trajectories: their mean return is "
-                    "not a policy score"
-                )
-            score = catalog["datasets"][did]["normalized_mean_return"]
-            if did.endswith("/expert-v0") and score < 95:
-                catalog["datasets"][did]["note"] = (
-                    f"this expert's data scores {score:.1f} normalized: it falls short of the "
-                    "documented reference (ref_max_score), and normalized scores stay "
-                    "relative to that reference"
-                )
-            print(f"{did:36s} {ds.num_episodes:6d} ep  mean {rets.mean():9.2f}  "
-                  f"size {index['datasets'][did]['files']['data.h5']['size']:>9,}", flush=True)
-        atomic_write(staging / "catalog.json", json.dumps(catalog, indent=2, sort_keys=True) + "\n")
-        atomic_write(staging / "README.md", readme(catalog["datasets"]))
+        moves = build(commands, update, timings, staging, out)
         make_dirs(out)
-        for item in sorted(staging.iterdir()):
-            dest = out / item.name
+        for item in moves:
+            dest = out / item.relative_to(staging)
+            make_dirs(dest.parent)
             if dest.is_dir():
                 shutil.rmtree(dest)
             os.replace(item, dest)
     total = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"wrote {out} ({total / 1e6:.1f} MB); store kept at {home}", file=sys.stderr)
-
-
-def job_policy(command: str) -> str:
-    return parse_command(command)["policy"]
 
 
 def readme(entries: dict) -> str:
@@ -184,12 +322,14 @@ def readme(entries: dict) -> str:
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for did, e in entries.items():
+        mark = " (superseded)" if "superseded_by" in e else ""
         lines.append(
-            f"| {did} | {e['env_id']} | {e['total_steps']} | {e['total_episodes']} | "
+            f"| {did}{mark} | {e['env_id']} | {e['total_steps']} | {e['total_episodes']} | "
             f"{e['files']['data.h5']['size']} | {e['mean_return']:.2f} | "
             f"{e['normalized_mean_return']:.1f} | {e['ref_min_score']:.2f} | "
             f"{e['ref_max_score']:.2f} | {e['collect_seconds']} |"
         )
+    lines += grid_readme(entries)
     lines += ["", "Reference sources:", ""]
     seen = set()
     for e in entries.values():
@@ -200,6 +340,28 @@ def readme(entries: dict) -> str:
     lines += ["", "Commands (each entry's `command` in catalog.json):", "", "```"]
     lines += [e["command"] for e in entries.values()] + ["```", ""]
     return "\n".join(lines)
+
+
+def grid_readme(entries: dict) -> list[str]:
+    """The grid-world datasets: encoding, coverage and what the data allows."""
+    grid = {d: e for d, e in entries.items() if "support_optimal_return" in e}
+    if not grid:
+        return []
+    lines = [
+        "", "Grid-world datasets: coverage = share of the valid (state, action) pairs in the "
+        "data; support-optimal = the best return a policy using only in-data actions can get "
+        "(exact; the optimal return is ref max).", "",
+        "| id | observation | coverage | pairs | support-optimal return | reaches goal |",
+        "|---|---|---:|---:|---:|---|",
+    ]
+    for did, e in grid.items():
+        lines.append(f"| {did} | {e['observation']} | {e['coverage']:.2f} | "
+                     f"{e['pairs_in_dataset']}/{e['valid_pairs']} | "
+                     f"{e['support_optimal_return']:.0f} | "
+                     f"{'yes' if e['support_optimal_reaches_goal'] else 'no'} |")
+    lines += [""] + [f"- {did} is superseded by {e['superseded_by']}: {e['superseded_reason']}"
+                     for did, e in entries.items() if "superseded_by" in e]
+    return lines
 
 
 if __name__ == "__main__":

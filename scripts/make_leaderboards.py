@@ -3,15 +3,21 @@
 
     python scripts/make_leaderboards.py            # the committed protocol (about 32 min on 2 cores)
     python scripts/make_leaderboards.py --smoke    # a tiny budget, to check the pipeline
+    python scripts/make_leaderboards.py --datasets grid   # only the grid-world part
 
 Run it from the repository root (the default paths are relative to it).
 
 One fixed protocol (the constants below) for every algorithm on every standard ``dqlrnd``
-dataset and the grid world, through the same commands a user types:
+dataset, and one for the grid world (``GRID_*``, measured, see below), through the same
+commands a user types:
 
     offbench eval --algo A --dataset D --seeds 0-4 --steps N ... --out leaderboards/runs --resume
-    offbench qerror --algo dql,cql,iql,diql --seeds 0-4 ...  (reuses the grid-world runs)
-    offbench leaderboard build --runs leaderboards/runs --out leaderboards
+    offbench qerror --algo dql,cql,iql,diql --seeds 0-4 --dataset G ...  (reuses G's runs)
+    offbench leaderboard build --runs leaderboards/runs --out leaderboards [--dataset D ...]
+
+``--datasets`` regenerates only the named datasets (``grid`` stands for every current
+grid-world dataset, ``dqlrnd`` for the standard dqlrnd ones); the leaderboard build then
+rewrites only their tables (and the README summary).
 
 ``--resume`` makes the script restartable: complete runs are kept, interrupted ones
 continue from their last checkpoint. It prints the wall time of the whole regeneration.
@@ -26,7 +32,6 @@ import sys
 import time
 
 from offbench.agents import builtin_names, spec
-from offbench.report import GRID_DATASET
 
 # ---- the protocol of the committed leaderboards ------------------------------------
 ALGOS = builtin_names()  # dql, cql, iql, diql, bc: every built-in, in the specs' order
@@ -35,6 +40,29 @@ NUM_UPDATES = 10_000
 EVAL_EVERY = 500
 EVAL_EPISODES = 10
 WINDOW = 5  # moving average over evaluations in the curves
+# The grid world: every pair of full-v1 is in the data, so a sound method must approach Q*
+# there; GRID_PROTOCOL_NOTE records the measurement that chose this budget.
+GRID_NUM_UPDATES = 10_000
+GRID_EVAL_EVERY = 500
+GRID_EVAL_EPISODES = 1  # the grid world and a greedy policy are deterministic
+GRID_SETS = ["target_update=polyak"]
+GRID_PROTOCOL_NOTE = (
+    "Measured once (2026-12-14, seed 0, default agents: 2x256, batch 256, lr 3e-4, gamma "
+    "0.99) on offbench/gridworld/full-v1: total |Q - Q*| over the 88 decision pairs every "
+    "2000 updates to 20000. DQL, Polyak tau 0.005: 208, 7.0, 0.1, 1.6, 0.0, 1.2, 0.0, 0.1, "
+    "0.1, 1.2 (converged by 6000). DQL, hard copy every 250: 274, 10.3, 0.2, 0.0, ... 0.7 "
+    "(by 6000). DQL, hard copy every 1000: 676, 517, 378, 269, 176, 100, 40, 4.3, 0.0, 0.0 "
+    "(only by 16000). So: Polyak targets and 10000 updates, 1.7x the measured convergence. "
+    "IQL (expectile 0.7, Polyak): 298, 508, 961, 1266, 1480, 1602, 1715, 1766, 1746, 1782: "
+    "it does not approach Q* even with every pair in the data, because its V is the "
+    "0.7-expectile of Q over the data's actions, not their max; a finding about IQL at "
+    "tau = 0.7, not a budget too small. DIQL (Polyak): 202, 27.7, 6.2, 31.1, 17.8, 16.7, "
+    "15.6, 19.6, 19.9, 22.8 (near Q*, flat from 6000). CQL (Polyak): 252, 243, 369, 388, "
+    "390, 383, 382, 385, 384, 383 (flat from 6000 at its conservative fixed point). Every "
+    "method has settled by 10000 updates."
+)
+GRID_FALLBACK = ["offbench/gridworld/partial-v1", "offbench/gridworld/full-v1",
+                 "offbench/gridworld/narrow-v1"]
 FALLBACK_DQLRND = ["offbench/cartpole/dqlrnd-v0", "offbench/mountaincar/dqlrnd-v0",
                    "offbench/acrobot/dqlrnd-v0"]
 RUNS = "leaderboards/runs"
@@ -53,6 +81,31 @@ def standard_dqlrnd() -> list[str]:
     return ids or FALLBACK_DQLRND
 
 
+def grid_datasets() -> list[str]:
+    """Every current (not superseded) grid-world dataset of the catalog."""
+    from offbench.data import catalog_entries
+
+    ids = sorted(d for d, e in catalog_entries().items()
+                 if "GridWorld" in e.get("env_id", "") and "superseded_by" not in e)
+    return ids or GRID_FALLBACK
+
+
+def is_grid(dataset_id: str, named: list[str]) -> bool:
+    from offbench.data import catalog_entries
+
+    entry = catalog_entries().get(dataset_id) or {}
+    return dataset_id in named or "GridWorld" in entry.get("env_id", "")
+
+
+def expand(names: list[str]) -> list[str]:
+    """``grid`` and ``dqlrnd`` stand for their dataset lists; other names are ids."""
+    out: list[str] = []
+    for name in names:
+        ids = {"grid": grid_datasets, "dqlrnd": standard_dqlrnd}.get(name, lambda n=name: [n])()
+        out += [d for d in ids if d not in out]
+    return out
+
+
 def run(cmd: list[str]) -> None:
     print("+", shlex.join(cmd), flush=True)
     code = subprocess.run(cmd).returncode
@@ -61,44 +114,63 @@ def run(cmd: list[str]) -> None:
         sys.exit(code)
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true", help="tiny budget, one seed")
     parser.add_argument("--runs", default=RUNS, help=f"run directories (default {RUNS})")
     parser.add_argument("--out", default=OUT, help=f"leaderboard folder (default {OUT})")
     parser.add_argument("--datasets", nargs="*", default=None,
-                        help="override the dataset list (default: standard dqlrnd datasets)")
-    parser.add_argument("--grid-dataset", default=GRID_DATASET, help="grid-world dataset id")
+                        help="only these datasets (ids, or 'grid' / 'dqlrnd' for those "
+                             "lists; default: every standard dqlrnd and grid-world dataset)")
+    parser.add_argument("--grid-dataset", action="append", default=None,
+                        help="also this grid-world dataset (repeatable)")
     parser.add_argument("--algos", default=",".join(ALGOS), help="comma-separated algorithms")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
 
-    seeds, steps, every, episodes, sets = SEEDS, NUM_UPDATES, EVAL_EVERY, EVAL_EPISODES, []
-    if args.smoke:
-        seeds, steps, every, episodes, sets = (SMOKE["seeds"], SMOKE["steps"],
-                                               SMOKE["eval_every"], SMOKE["eval_episodes"],
-                                               SMOKE["sets"])
+
+def protocols(smoke: bool) -> tuple[list[str], list[str], list[str], list[str]]:
+    """(protocol flags, agent sets) for the gym datasets, then for the grid world."""
+    if smoke:
+        flags = ["--seeds", SMOKE["seeds"], "--steps", str(SMOKE["steps"]), "--eval-every",
+                 str(SMOKE["eval_every"]), "--eval-episodes", str(SMOKE["eval_episodes"])]
+        return flags, SMOKE["sets"], flags, SMOKE["sets"]
+    gym_flags = ["--seeds", SEEDS, "--steps", str(NUM_UPDATES), "--eval-every", str(EVAL_EVERY),
+                 "--eval-episodes", str(EVAL_EPISODES)]
+    grid_flags = ["--seeds", SEEDS, "--steps", str(GRID_NUM_UPDATES), "--eval-every",
+                  str(GRID_EVAL_EVERY), "--eval-episodes", str(GRID_EVAL_EPISODES)]
+    return gym_flags, [], grid_flags, GRID_SETS
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    gym_flags, gym_sets, grid_flags, grid_sets = protocols(args.smoke)
     algos = [a for a in args.algos.split(",") if a]
-    datasets = (args.datasets if args.datasets is not None else standard_dqlrnd())
-    datasets = datasets + ([args.grid_dataset] if args.grid_dataset not in datasets else [])
+    named_grid = args.grid_dataset or []
+    if args.datasets is None:
+        datasets = standard_dqlrnd() + (named_grid or grid_datasets())
+    else:
+        datasets = expand(args.datasets)
+        datasets += [d for d in named_grid if d not in datasets]
     offbench = [sys.executable, "-m", "offbench.cli"]
-    protocol = ["--seeds", seeds, "--steps", str(steps), "--eval-every", str(every),
-                "--eval-episodes", str(episodes)]
 
     started = time.perf_counter()
     for dataset in datasets:
+        grid = is_grid(dataset, named_grid)
+        flags, sets = (grid_flags, grid_sets) if grid else (gym_flags, gym_sets)
         for algo in algos:
             own = [s for s in sets if _applies(s, algo)]
-            run(offbench + ["eval", "--algo", algo, "--dataset", dataset, *protocol,
+            run(offbench + ["eval", "--algo", algo, "--dataset", dataset, *flags,
                             "--out", args.runs, "--resume", "--quiet",
                             *[x for s in own for x in ("--set", s)]])
-    q_algos = [a for a in algos if spec(a).has_q_values]  # BC has no Q values
-    if q_algos:
-        own = [s for s in sets if any(_applies(s, a) for a in q_algos)]
-        run(offbench + ["qerror", "--algo", ",".join(q_algos), "--dataset", args.grid_dataset,
-                        *protocol, "--runs", args.runs, "--out", args.out,
-                        *[x for s in own for x in ("--set", s)]])
+        q_algos = [a for a in algos if spec(a).has_q_values]  # BC has no Q values
+        if grid and q_algos:
+            own = [s for s in sets if any(_applies(s, a) for a in q_algos)]
+            run(offbench + ["qerror", "--algo", ",".join(q_algos), "--dataset", dataset,
+                            *flags, "--runs", args.runs, "--out", args.out,
+                            *[x for s in own for x in ("--set", s)]])
+    only = [] if args.datasets is None else [x for d in datasets for x in ("--dataset", d)]
     run(offbench + ["leaderboard", "build", "--runs", args.runs, "--out", args.out,
-                    "--window", str(WINDOW)])
+                    "--window", str(WINDOW), *only])
     print(f"regenerated {args.out}/ in {time.perf_counter() - started:.0f} s wall time")
     return 0
 

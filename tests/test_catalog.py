@@ -22,7 +22,11 @@ STANDARD = [
     f"offbench/{env}/{level}-v0"
     for env in ("cartpole", "mountaincar", "acrobot")
     for level in ("dqlrnd", "random", "medium", "expert")
-] + ["offbench/gridworld/random-v0"]
+] + ["offbench/gridworld/random-v0"] + [
+    f"offbench/gridworld/{kind}{encoding}-v1"
+    for kind in ("partial", "full", "narrow")
+    for encoding in ("", "-rowcol")
+]
 
 
 def test_catalog_lists_the_standard_datasets():

@@ -131,3 +131,9 @@ def test_real_console_script_exit_code_and_stderr():
         [sys.executable, "-m", "offbench.cli", "--help"], capture_output=True, text=True
     )
     assert p.returncode == 0 and "collect" in p.stdout and "datasets" in p.stdout
+
+
+def test_list_says_which_dataset_supersedes_an_old_version():
+    rows = {r["id"]: r for r in json.loads(run("datasets", "list", "--json").stdout)}
+    assert rows["offbench/gridworld/random-v0"]["superseded_by"] == "offbench/gridworld/partial-v1"
+    assert "superseded_by" not in rows["offbench/gridworld/partial-v1"]

@@ -213,3 +213,44 @@ def test_reset_at_a_chosen_state_and_ansi_render():
     assert env.step(RIGHT)[2] is True
     with pytest.raises(OffbenchError, match="wall"):
         env.reset(options={"state": 3})
+
+
+ROWCOL_ID = "offbench/GridWorld-4x8-rowcol-v0"
+
+
+def test_rowcol_variant_passes_gymnasium_env_checker():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(GridWorldEnv(observation="rowcol"), skip_render_check=True)
+        check_env(gym.make(ROWCOL_ID, render_mode="ansi").unwrapped, skip_render_check=False)
+
+
+def test_rowcol_observations_are_normalized_coordinates():
+    env = gym.make(ROWCOL_ID)
+    assert env.observation_space.shape == (2,) and env.spec.max_episode_steps == 100
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs, [0.0, 0.0])
+    obs, reward, *_ = env.step(DOWN)
+    np.testing.assert_allclose(obs, [1 / 3, 0.0])
+    grid = env.unwrapped
+    states = grid.valid_states()
+    np.testing.assert_array_equal(grid.obs_to_state(grid.state_to_obs(states)), states)
+    np.testing.assert_allclose(grid.state_to_obs(grid.goal_state), [1.0, 1.0])
+    # neighbours are nearer than far cells, which one-hot observations cannot say
+    near = np.linalg.norm(grid.state_to_obs(0) - grid.state_to_obs(1))
+    far = np.linalg.norm(grid.state_to_obs(0) - grid.state_to_obs(grid.goal_state))
+    assert near < far
+    with pytest.raises(OffbenchError, match="observation="):
+        GridWorldEnv(observation="pixels")
+
+
+def test_rowcol_same_seed_rollouts_are_identical_and_match_one_hot_dynamics():
+    actions = np.random.default_rng(11).integers(0, 4, size=150)
+    a = rollout(gym.make(ROWCOL_ID), actions, seed=5)
+    b = rollout(gym.make(ROWCOL_ID), actions, seed=5)
+    onehot = rollout(gym.make(ENV_ID), actions, seed=5)
+    grid, cells = gym.make(ROWCOL_ID).unwrapped, GridWorldEnv()
+    for (obs_a, *rest_a), (obs_b, *rest_b), (obs_h, *rest_h) in zip(a, b, onehot, strict=True):
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert rest_a == rest_b == rest_h
+        assert grid.obs_to_state(obs_a) == cells.obs_to_state(obs_h)

@@ -207,8 +207,8 @@ def test_regeneration_script_smoke_then_byte_identical_rebuild(tmp_path):
     base = slug(GRID_DS)
     made = {n: (out / n).read_bytes() for n in (f"{base}.md", f"{base}.csv", f"{base}.json",
                                                 f"{base}.png", "README.md")}
-    assert b"gridworld-qerror.md" in made["README.md"]
-    assert (out / "gridworld-qerror.md").exists() and (runs / base / "dql" / "seed0").is_dir()
+    assert f"{base}-qerror.md".encode() in made["README.md"]
+    assert (out / f"{base}-qerror.md").exists() and (runs / base / "dql" / "seed0").is_dir()
     build_leaderboards(runs, out)
     assert {n: (out / n).read_bytes() for n in made} == made
 

@@ -13,7 +13,8 @@ from offbench.cli import app
 from offbench.data import load_dataset
 from offbench.envs import GridWorldEnv
 from offbench.errors import OffbenchError
-from offbench.report.qerror import in_dataset_mask, q_errors, run_qerror
+from offbench.report import qerror
+from offbench.report.qerror import in_dataset_mask, q_errors, qerror_basename, run_qerror
 from tests._report_fixtures import GRID_DS, write_grid_dataset
 
 runner = CliRunner()
@@ -63,11 +64,17 @@ def test_qerror_tiny_budget_is_finite_and_in_out_add_up(tmp_path):
         for m, mi, mo in zip(row["over"]["per_seed"], row["over_in"]["per_seed"],
                              row["over_out"]["per_seed"], strict=True):
             assert m * (n_in + n_out) == pytest.approx(mi * n_in + mo * n_out, abs=1e-2)
+    base = out / qerror_basename(did)
     for ext in ("md", "csv", "json"):
-        assert (out / f"gridworld-qerror.{ext}").stat().st_size > 200
-    assert "| dql | 2 | 60 |" in (out / "gridworld-qerror.md").read_text()
-    img = mpimg.imread(out / "gridworld-qerror.png")
+        assert base.with_name(f"{base.name}.{ext}").stat().st_size > 200
+    text = base.with_name(f"{base.name}.md").read_text()
+    assert "| dql | 2 | 60 |" in text and "Against Q_bc" in text and "1385.5" in text
+    img = mpimg.imread(base.with_name(f"{base.name}.png"))
     assert img.shape[0] >= 250 and img.shape[1] >= 1000 and img[..., :3].std() > 0.05
+    stem = did.replace("/", "__")
+    for name in (f"{stem}-coverage.png", f"{stem}-policy.png"):
+        img = mpimg.imread(out / name)
+        assert img.shape[0] >= 200 and img[..., :3].std() > 0.05
     # existing complete runs are reused, not retrained
     ckpt = runs / did.replace("/", "__") / "dql" / "seed0" / "checkpoint.pt"
     before = ckpt.stat().st_mtime_ns
@@ -118,3 +125,71 @@ def test_cli_qerror_json(tmp_path):
     assert res.exit_code == 0 and "Q error on" in res.output
     res = runner.invoke(app, ["qerror", "--algo", "bc", "--dataset", GRID_DS])
     assert res.exit_code == 2 and "has no Q-values" in res.output
+
+
+def test_cli_qerror_bad_inputs_are_one_line_and_exit_2(tmp_path):
+    from tests._cli import one_line_error
+    from tests._data_fixtures import write_hand_built
+
+    write_grid_dataset()
+    other = write_hand_built("test/hand/cart-v0", env_id="CartPole-v1")
+    r, o = str(tmp_path / "r"), str(tmp_path / "o")
+    cases = [
+        (["--algo", "nosuchalgo", "--dataset", GRID_DS], "nosuchalgo"),
+        (["--algo", "dql", "--dataset", other], "not a grid world"),
+        (["--algo", "dql", "--dataset", GRID_DS, "--no-train"], "no complete run of dql"),
+    ]
+    for args, pattern in cases:
+        res = runner.invoke(app, ["qerror", *args, "--seeds", "0", "--runs", r, "--out", o])
+        one_line_error(res, pattern)
+    assert not (tmp_path / "r").exists()
+
+
+# A 1 x 3 corridor S . G at gamma 0.5, small enough to work out by hand.
+CORRIDOR = {"layout": ["S.G"], "gamma": 0.5}
+HAND_Q = np.array([[-2.0, -1.0, -1.5, -1.0], [-1.0, -2.0, -2.0, 0.0]])  # states 0, 1; U D L R
+
+
+class HandAgent:
+    def q_values(self, obs):
+        return HAND_Q
+
+
+def test_qerror_v2_on_a_hand_built_q_table_gives_hand_computed_numbers(tmp_path, monkeypatch):
+    from offbench.collect.recorder import EpisodeRecorder
+    from offbench.data import store
+    from offbench.envs import GRIDWORLD_ID
+    from offbench.train.runs import SUMMARY, run_path
+
+    env = GridWorldEnv(**CORRIDOR)
+    rec = EpisodeRecorder()
+    for s, a, s2 in [(0, 3, 1), (1, 2, 0)]:  # the support: (0, right) and (1, left)
+        rec.reset(env.state_to_obs(s))
+        rec.step(a, -1.0, env.state_to_obs(s2), False, True)
+    spec = json.dumps({"id": GRIDWORLD_ID, "kwargs": CORRIDOR})
+    did = "test/corridor/hand-v0"
+    store.write_dataset(did, rec.arrays(), observation_space=env.observation_space,
+                        action_space=env.action_space,
+                        metadata={"env_id": GRIDWORLD_ID, "env_spec": spec})
+    run = run_path(tmp_path / "r", did, "dql", 0)
+    run.mkdir(parents=True)
+    (run / SUMMARY).write_text("{}")
+    monkeypatch.setattr(qerror, "agent_from_run",
+                        lambda *a: (HandAgent(), {"config": {"gamma": 0.5}, "update": 7}))
+    doc = run_qerror(["dql"], [0], dataset_id=did, runs_dir=tmp_path / "r", out=tmp_path / "o",
+                     train=False)
+    # Q* = [[-1.75, -1.75, -1.75, -1.5], [-1.5, -1.5, -1.75, -1]]; Q - Q* =
+    # [[-.25, .75, .25, .5], [.5, -.5, -.25, 1]]; in-data pairs (0, R) = .5 and (1, L) = -.25
+    # Q_bc: no in-data route to G, V_bc = -1 / (1 - .5) = -2 everywhere, so Q_bc = -2 but
+    # (1, R) = -1 (it enters G); Q - Q_bc = [[0, 1, .5, 1], [1, 0, 0, 1]]
+    want = {"total": 4.0, "total_in": 0.75, "total_out": 3.25, "over": 0.25,
+            "over_in": 0.125, "over_out": 1.75 / 6, "bc_total": 4.5, "bc_total_in": 1.0,
+            "bc_total_out": 3.5, "bc_over": 0.5625, "bc_over_in": 0.5, "bc_over_out": 3.5 / 6}
+    row = doc["rows"][0]
+    for key, value in want.items():
+        assert row[key]["per_seed"] == [pytest.approx(value, abs=1e-4)], key
+    # greedy: state 0 takes down (first of the tied maxima), which bumps the border at once
+    assert row["greedy_outcome"] == ["wall"] and row["reaches_goal"] == 0
+    assert row["greedy_return"] == [-1.0]
+    assert doc["references"]["support_optimal_return"] == -100.0
+    assert doc["references"]["optimal_return"] == -2.0 and doc["pairs"]["in_dataset"] == 2

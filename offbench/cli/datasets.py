@@ -36,6 +36,8 @@ def list_cmd(
     for r in rows:
         size = f"{r['size'] / 1e6:.2f} MB" if r.get("size") else ""
         status = r["status"] + (f": {'; '.join(r['problems'])}" if r.get("problems") else "")
+        if r.get("superseded_by"):
+            status += f" (superseded by {r['superseded_by']})"
         # Ids, statuses and metadata may come from a hostile mirror or manifest: shown
         # as plain text, never parsed as rich markup (a stray '[/]' would crash the table).
         cells = (r["id"], r.get("env_id") or "", r.get("total_steps") or "",

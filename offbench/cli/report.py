@@ -165,7 +165,7 @@ def qerror_cmd(
     dataset: Annotated[str, typer.Option("--dataset", help="A grid-world dataset id.")] = GRID_DATASET,
     runs: Annotated[str, typer.Option("--runs", help="Folder of run directories (existing "
                                       "complete runs are reused).")] = "leaderboards/runs",
-    out: Annotated[str, typer.Option("--out", help="Folder for gridworld-qerror.*")] = "leaderboards",
+    out: Annotated[str, typer.Option("--out", help="Folder for <dataset stem>-qerror.* and the maps.")] = "leaderboards",
     steps: Annotated[int | None, typer.Option("--steps", help="Updates per run.")] = None,
     eval_every: Annotated[int | None, typer.Option("--eval-every",
                                                    help="Evaluate every K updates.")] = None,
@@ -175,32 +175,52 @@ def qerror_cmd(
         "--set", help="Agent option key=value (repeatable; applied to the algorithms that "
         "have it).")] = None,
     no_figure: Annotated[bool, typer.Option("--no-figure", help="Skip the heat map.")] = False,
+    no_maps: Annotated[bool, typer.Option("--no-maps", help="Skip the coverage and policy "
+                                          "maps.")] = False,
+    no_train: Annotated[bool, typer.Option("--no-train", help="Score existing complete runs "
+                                           "only; a missing run is an error.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
 ) -> None:
-    """Grid world: Q error against exact Q* per algorithm, in- and out-of-dataset (Table 1).
+    """Grid world: Q error against exact Q* and Q_bc per algorithm, in- and out-of-dataset
+    (the paper's Table 1, beside its own numbers), with coverage and policy maps.
 
-    Example: offbench qerror --algo dql,cql,iql,diql --seeds 0-4
+    Example: offbench qerror --algo dql,cql,iql,diql --seeds 0-4 --dataset
+    offbench/gridworld/partial-v1
     """
-    from offbench.report.qerror import DEFAULT_ALGOS, METRICS, run_qerror
+    from offbench.report.qerror import DEFAULT_ALGOS, qerror_basename, run_qerror
     from offbench.train import parse_seeds
 
     names = _split(algo) or list(DEFAULT_ALGOS)
     doc = run_qerror(names, parse_seeds(seeds), dataset_id=dataset, runs_dir=runs, out=out,
                      overrides=_overrides(set_, steps, eval_every, eval_episodes),
-                     figure=not no_figure, quiet=json_out)
+                     figure=not no_figure, maps=not no_maps, train=not no_train,
+                     quiet=json_out)
     if json_out:
         print_json(doc)
         return
-    p = doc["pairs"]
+    _print_qerror(doc)
+    base = qerror_basename(doc["dataset"]["id"])
+    console.print(f"written to {out}/{base}.md, .csv, .json" + ("" if no_figure else ", .png")
+                  + ("" if no_maps else " and the coverage and policy maps"), highlight=False)
+
+
+QERROR_COLUMNS = ("total", "total_in", "total_out", "over", "bc_total", "bc_total_in",
+                  "bc_total_out", "bc_over")
+
+
+def _print_qerror(doc: dict) -> None:
+    p, refs = doc["pairs"], doc["references"]
     table = Table(title=f"Q error on {doc['dataset']['id']} ({p['in_dataset']} in-dataset, "
-                  f"{p['out_of_dataset']} out-of-dataset pairs)")
+                  f"{p['out_of_dataset']} out-of-dataset pairs; support-optimal return "
+                  f"{refs['support_optimal_return']:g}, optimal {refs['optimal_return']:g})")
     table.add_column("algorithm")
-    for key in METRICS:
-        table.add_column(key.replace("_", " "), justify="right")
+    for key in QERROR_COLUMNS:
+        table.add_column(key.replace("bc_", "Q_bc ").replace("_", " "), justify="right")
+    table.add_column("reach goal", justify="right")
     for row in doc["rows"]:
-        table.add_row(row["algo"], *[_pm(row[k]["mean"], row[k]["std"]) for k in METRICS])
+        table.add_row(row["algo"], *[_pm(row[k]["mean"], row[k]["std"]) for k in QERROR_COLUMNS],
+                      f"{row['reaches_goal']}/{len(row['seeds'])}")
     console.print(table)
-    console.print("total = sum abs(Q - Q*), over = mean (Q - Q*); in / out = pairs in / not in "
-                  "the dataset; mean ± std over seeds", highlight=False)
-    console.print(f"written to {out}/gridworld-qerror.md, .csv, .json"
-                  + ("" if no_figure else ", .png"))
+    console.print("total = sum abs(Q - Q*), over = mean (Q - Q*); Q_bc columns: the same "
+                  "against the batch-constrained optimum; in / out = pairs in / not in the "
+                  "dataset; mean ± std over seeds", highlight=False)

@@ -88,6 +88,8 @@ def _offered_row(did: str, entry) -> dict:
         total_episodes=meta.get("total_episodes"),
         size=sum(x for x in sizes if isinstance(x, int) and x > 0) or None,
     )
+    if isinstance(entry.get("superseded_by"), str):
+        row["superseded_by"] = entry["superseded_by"]
     return row
 
 

@@ -8,32 +8,41 @@ from offbench.envs.gridworld import DEFAULT_LAYOUT, GridWorldEnv
 from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 
 GRIDWORLD_ID = "offbench/GridWorld-4x8-v0"
+# The same grid with normalized (row, col) observations, where nearby cells look alike.
+GRIDWORLD_ROWCOL_ID = "offbench/GridWorld-4x8-rowcol-v0"
+# env id -> the GridWorldEnv keyword arguments of that variant
+GRIDWORLD_VARIANTS = {GRIDWORLD_ID: {}, GRIDWORLD_ROWCOL_ID: {"observation": "rowcol"}}
 
-# Re-importing (e.g. after importlib.reload) must not re-register: Gymnasium warns on that.
-if GRIDWORLD_ID not in gymnasium.registry:
-    gymnasium.register(
-        id=GRIDWORLD_ID,
-        entry_point="offbench.envs.gridworld:GridWorldEnv",
-        max_episode_steps=100,
-    )
+for _id, _kwargs in GRIDWORLD_VARIANTS.items():
+    # Re-importing (e.g. after importlib.reload) must not re-register: Gymnasium warns on that.
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point="offbench.envs.gridworld:GridWorldEnv",
+            max_episode_steps=100,
+            kwargs=dict(_kwargs),
+        )
 
-__all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GridWorldEnv", "check_env_id", "make_env"]
+__all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GRIDWORLD_ROWCOL_ID", "GRIDWORLD_VARIANTS",
+           "GridWorldEnv", "check_env_id", "make_env"]
 
 
 def check_env_id(env_id: str, allow_import: bool = False) -> str:
     """``env_id`` if Gymnasium's registry knows it, else a one-line error.
 
     Gymnasium would import the module named before a ``:`` in ``module:Env-v0``; an id
-    read from a downloaded dataset must never run code, so that needs ``allow_import``
-    (``--allow-import`` on the CLI) and the user's say-so.
+    read from a downloaded dataset must never run code, so that needs ``allow_import``:
+    the Python API's explicit opt-in for an id the caller typed (datasets that name such
+    an id are refused as damaged when they load).
     """
     if not isinstance(env_id, str) or not env_id:
         raise InvalidInputError(f"environment id {env_id!r} is not a non-empty string")
     if ":" in env_id and not allow_import:
         raise InvalidInputError(
             f"environment id '{env_id}' would import the module "
-            f"'{env_id.split(':', 1)[0]}'; pass --allow-import (allow_import=True) if you "
-            "trust it"
+            f"'{env_id.split(':', 1)[0]}'; offbench makes only environments registered with "
+            "Gymnasium: import the package that registers it, or in Python pass "
+            "allow_import=True if you trust it"
         )
     if ":" not in env_id and env_id not in gymnasium.registry:
         raise UnknownIdError(

@@ -2,9 +2,12 @@
 
 The paper gives no text map, so the default layout below is offbench's own.
 
-Cells are numbered row-major, ``state = row * cols + col``; the observation is the
-one-hot of that number over *all* cells (wall cells have an index but are never
-occupied). Actions: 0 up, 1 down, 2 left, 3 right; a move into a wall or off the
+Cells are numbered row-major, ``state = row * cols + col``. Two observation encodings:
+``observation="onehot"`` (default) is the one-hot of that number over *all* cells (wall
+cells have an index but are never occupied), so no two cells are nearer than any
+others; ``observation="rowcol"`` is ``(row / (rows - 1), col / (cols - 1))`` in [0, 1],
+where neighbouring cells have nearby observations (the premise of DIQL's distance
+term, its sections 5 and 5.2). Actions: 0 up, 1 down, 2 left, 3 right; a move into a wall or off the
 map leaves the agent where it is.
 
 Rewards, by default: every step costs ``step_reward = -1``, the step into the goal
@@ -35,6 +38,11 @@ DEFAULT_LAYOUT = (
     ".#...#.G",
 )
 LAYOUT_CHARS = {"S": "start", "G": "goal", "#": "wall", ".": "free"}
+# observation= value -> what the catalog and the docs say about it
+OBSERVATIONS = {
+    "onehot": "one-hot of the cell number over all cells (no notion of near)",
+    "rowcol": "normalized (row, col): (row / (rows - 1), col / (cols - 1)) in [0, 1]",
+}
 # (d_row, d_col) of actions 0 up, 1 down, 2 left, 3 right
 MOVES = np.array([(-1, 0), (1, 0), (0, -1), (0, 1)])
 
@@ -91,6 +99,7 @@ class GridWorldEnv(gym.Env):
         step_reward: reward of every step (default -1).
         goal_reward: bonus added to the step that enters the goal (default 0).
         gamma: discount used by the ground truth ``q_star()`` / ``v_star()``.
+        observation: ``"onehot"`` (default) or ``"rowcol"``; see the module docstring.
         render_mode: ``None`` or ``"ansi"`` (the map as text, ``A`` marks the agent).
     """
 
@@ -102,8 +111,13 @@ class GridWorldEnv(gym.Env):
         step_reward: float = -1.0,
         goal_reward: float = 0.0,
         gamma: float = 0.99,
+        observation: str = "onehot",
         render_mode: str | None = None,
     ) -> None:
+        if observation not in OBSERVATIONS:
+            raise OffbenchError(
+                f"observation={observation!r} is unknown: use one of {', '.join(OBSERVATIONS)}."
+            )
         if not 0.0 <= gamma < 1.0:
             raise OffbenchError(f"gamma={gamma} is out of range: use 0 <= gamma < 1.")
         if render_mode not in (None, "ansi"):
@@ -114,7 +128,9 @@ class GridWorldEnv(gym.Env):
         self.step_reward, self.goal_reward = float(step_reward), float(goal_reward)
         self.gamma = float(gamma)
         self.render_mode = render_mode
-        self.observation_space = spaces.Box(0.0, 1.0, (self.num_cells,), np.float32)
+        self.observation = observation
+        obs_dim = self.num_cells if observation == "onehot" else 2
+        self.observation_space = spaces.Box(0.0, 1.0, (obs_dim,), np.float32)
         self.action_space = spaces.Discrete(len(MOVES))
 
         grid = np.array([list(row) for row in self.layout])
@@ -173,12 +189,24 @@ class GridWorldEnv(gym.Env):
         return np.flatnonzero(~self._wall & ~self._terminal)
 
     def state_to_obs(self, states) -> np.ndarray:
-        """One-hot float32 observations for an int or an array of state indices."""
-        return np.eye(self.num_cells, dtype=np.float32)[np.asarray(states)]
+        """Float32 observations (this env's encoding) for an int or an array of state indices."""
+        states = np.asarray(states)
+        if self.observation == "onehot":
+            return np.eye(self.num_cells, dtype=np.float32)[states]
+        r, c = np.divmod(states, self.cols)
+        # a one-row or one-column map has a single coordinate value: put it at 0
+        rows, cols = max(self.rows - 1, 1), max(self.cols - 1, 1)
+        return np.stack([r / rows, c / cols], axis=-1).astype(np.float32)
 
     def obs_to_state(self, obs) -> np.ndarray | int:
-        """State index (or indices, for a batch) of one-hot observations."""
-        states = np.asarray(obs).argmax(axis=-1)
+        """State index (or indices, for a batch) of observations in this env's encoding."""
+        obs = np.asarray(obs)
+        if self.observation == "onehot":
+            states = obs.argmax(axis=-1)
+        else:
+            r = np.rint(obs[..., 0] * max(self.rows - 1, 1)).astype(np.int64)
+            c = np.rint(obs[..., 1] * max(self.cols - 1, 1)).astype(np.int64)
+            states = r * self.cols + c
         return int(states) if states.ndim == 0 else states
 
     def shortest_path_length(self) -> int | None:

@@ -39,6 +39,10 @@ README = "README.md"
 LOCK = ".lock"
 DEFAULT_WINDOW = 5
 REGENERATE = "python scripts/make_leaderboards.py"
+# Grid-world files beside a dataset's table, written by `offbench qerror` (report.qerror).
+QERROR_SUFFIX = "-qerror"
+COVERAGE_SUFFIX = "-coverage.png"
+POLICY_SUFFIX = "-policy.png"
 STATS_NOTE = (
     "Final score = the last evaluation of each seed. mean ± std: sample std (ddof=1) over "
     "seeds. IQM: mean of the middle 50% of seeds (fractional weights at the quartiles). "
@@ -151,6 +155,12 @@ def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.D
             for a in index.algos(dataset_id)]
     rows.sort(key=lambda row: (-row["final"]["iqm"], row["algo"]))
     info = index.datasets_info[dataset_id].as_dict()
+    grid = grid_info(dataset_id)
+    if grid is not None:
+        info["grid"] = grid
+        for row in rows:
+            row["reaches_goal"] = sum(v is not None and v > grid["stuck_return"]
+                                      for v in row["final_return"]["per_seed"])
     protocols = [r.protocol for r in runs]
     protocol = {key: _unique(p.get(key) for p in protocols)
                 for key in sorted({k for p in protocols for k in p})}
@@ -167,13 +177,51 @@ def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.D
     }
 
 
+def grid_info(dataset_id: str) -> dict[str, Any] | None:
+    """What the catalog knows exactly about a grid-world dataset: coverage and the
+    support-optimal return (the best any policy using only in-data actions can reach)."""
+    from offbench.data import catalog_entries
+
+    entry = catalog_entries().get(dataset_id) or {}
+    if "support_optimal_return" not in entry:
+        return None
+    horizon = int(entry["metadata"].get("recipe", {}).get("horizon", 100))
+    return {"support_optimal_return": entry["support_optimal_return"],
+            "support_optimal_reaches_goal": entry["support_optimal_reaches_goal"],
+            "coverage": entry["coverage"], "observation": entry["observation"],
+            # every step costs 1 by default: a policy that never arrives scores -horizon
+            "stuck_return": -float(horizon)}
+
+
+def grid_lines(doc: dict[str, Any], out: Path | None) -> list[str]:
+    """The header lines of a grid-world table: what the data allows, and the pictures."""
+    grid, did = doc["dataset"].get("grid"), doc["dataset"]["dataset_id"]
+    if grid is None:
+        return []
+    lines = [f"- support-optimal return = {grid['support_optimal_return']:g} (the best return "
+             "of a policy using only in-data actions; exact) beside ref_min and ref_max; "
+             f"coverage {grid['coverage']:.0%} of the (state, action) pairs; observation "
+             f"{grid['observation']}; reaches goal = seeds whose final return is above "
+             f"{grid['stuck_return']:g}, the return of never arriving"]
+    stem = slug(did)
+    links = [(f"{stem}{QERROR_SUFFIX}.md", "Q error against Q* and Q_bc"),
+             (f"{stem}{COVERAGE_SUFFIX}", "coverage map"),
+             (f"{stem}{POLICY_SUFFIX}", "greedy policies")]
+    found = [f"[{label}]({name})" for name, label in links
+             if out is None or (out / name).exists()]
+    if found:
+        lines.append(f"- grid world: {', '.join(found)}")
+    return lines
+
+
 def _listing(values: list[Any]) -> str:
     return ", ".join(str(v) for v in values) if values else "unknown"
 
 
-def render_markdown(doc: dict[str, Any]) -> str:
+def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
     """One dataset's leaderboard as Markdown (header, table, excluded runs)."""
     ds, proto = doc["dataset"], doc["protocol"]
+    grid = ds.get("grid")
     unit = "normalized score" if doc["score"] == "normalized" else "return (no reference scores)"
     lines = [
         f"# Leaderboard: `{ds['dataset_id']}`",
@@ -193,20 +241,23 @@ def render_markdown(doc: dict[str, Any]) -> str:
         f"- offbench version: {_listing(doc['offbench_versions'])}; "
         f"commit: {_listing(doc['git_commits'])}",
         f"- statistics: {doc['statistics']}",
+        *grid_lines(doc, out),
         "",
         f"Scores are the final {unit}.",
         "",
         "| algorithm | final (mean ± std) | IQM [95% CI] | seeds | updates | final return "
-        "| best (secondary) | updates/s | configs |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        + ("| reaches goal " if grid else "") + "| best (secondary) | updates/s | configs |",
+        "| --- | --- | --- | --- | --- | --- |" + (" --- |" if grid else "")
+        + " --- | --- | --- |",
     ]
     for row in doc["rows"]:
         f, raw, best = row["final"], row["final_return"], row["best"]
+        reach = f"| {row.get('reaches_goal', 0)}/{row['n_seeds']} " if grid else ""
         lines.append(
             f"| {row['algo']} | {_fmt(f['mean'])} ± {_fmt(f['std'])} "
             f"| {_fmt(f['iqm'])} [{_fmt(f['iqm_ci'][0])}, {_fmt(f['iqm_ci'][1])}] "
             f"| {row['n_seeds']} | {_listing(row['num_updates'])} "
-            f"| {_fmt(raw['mean'])} ± {_fmt(raw['std'])} | {_fmt(best['mean'])} "
+            f"| {_fmt(raw['mean'])} ± {_fmt(raw['std'])} {reach}| {_fmt(best['mean'])} "
             f"| {_fmt(row['updates_per_s'], 0)} | [runs]({row['configs']}/) |"
         )
     if not doc["rows"]:
@@ -349,7 +400,7 @@ def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: in
     from offbench.report import curves as curve_mod
 
     doc = dataset_doc(index, did, out, reps, seed)
-    files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc)}
+    files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc, out)}
     if curves:
         files["png"] = curve_mod.plot_dataset(index, did, window=window, reps=min(reps, 1000),
                                               seed=seed)
@@ -391,9 +442,11 @@ def build_leaderboards(
             if did in index.datasets_info:
                 written += write_dataset(index, did, out, curves, window, reps, seed)
         extra = []
-        if (out / "gridworld-qerror.md").exists():
-            extra = ["Grid-world Q error against exact Q* (the paper's Table 1): "
-                     "[gridworld-qerror.md](gridworld-qerror.md)", ""]
+        # Every Q-error table (the committed gridworld-qerror.md matches the pattern too).
+        tables = sorted(p.name for p in out.glob(f"*{QERROR_SUFFIX}.md"))
+        if tables:
+            extra = ["Grid-world Q error against the exact references (the paper's Table 1): "
+                     + ", ".join(f"[{t}]({t})" for t in tables), ""]
         atomic_write(out / README, render_readme(read_docs(out), reps, seed, extra))
         written.append(README)
     return {

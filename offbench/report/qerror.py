@@ -1,16 +1,20 @@
-"""Grid-world Q error against exact Q* (the DIQL paper's Table 1) and its heat map.
+"""Grid-world Q error against exact Q* and Q_bc (the DIQL paper's Table 1), maps, heat maps.
 
-For a trained agent, over every (state, action) of the grid's decision states:
+For a trained agent, over every (state, action) of the grid's decision states, and for each
+reference R in {Q*, Q_bc}:
 
-    total error     = sum_{s,a} |Q(s, a) - Q*(s, a)|
-    overestimation  = mean_{s,a} (Q(s, a) - Q*(s, a))
+    total error     = sum_{s,a} |Q(s, a) - R(s, a)|       (Table 1's "total error")
+    overestimation  = mean_{s,a} (Q(s, a) - R(s, a))       (Table 1's "overestimation")
 
 each also restricted to in-dataset pairs (the pair occurs in the training data) and
-out-of-dataset pairs. The in and out totals add up to the total; the in and out means
-are means over their own pairs. Q* comes from value iteration with the agent's gamma.
-Agents are trained by the library's ``run_seeds`` (the same run directories as
-``offbench eval``); an existing complete run is reused, not retrained. Only algorithms
-whose spec says ``has_q_values`` can be scored (BC's outputs are policy logits).
+out-of-dataset pairs. The in and out totals add up to the total; the in and out means are
+means over their own pairs. Q* is the env's exact optimum; Q_bc the batch-constrained one
+(value iteration through in-dataset pairs only, :mod:`offbench.envs.support`), the fixed
+point in-sample learners approach; both at the agent's gamma. Agents are trained by the
+library's ``run_seeds`` (the same run directories as ``offbench eval``); an existing
+complete run is reused, not retrained (``train=False``: never trained, a missing run is an
+error). Only algorithms whose spec says ``has_q_values`` can be scored (BC's outputs are
+policy logits).
 """
 
 from __future__ import annotations
@@ -25,18 +29,36 @@ from offbench.agents import builtin_names, spec
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write
 from offbench.report import GRID_DATASET, stats
-from offbench.report.leaderboard import check_writable, dump_json, locked
+from offbench.report.leaderboard import QERROR_SUFFIX, check_writable, dump_json, locked, slug
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
-BASENAME = "gridworld-qerror"
-KIND = "offbench-qerror/1"
+BASENAME = "gridworld-qerror"  # the v0 table's name, still linked where it exists
+
+KIND = "offbench-qerror/2"
 METRICS = ("total", "total_in", "total_out", "over", "over_in", "over_out")
+BC_METRICS = tuple(f"bc_{m}" for m in METRICS)
 LABELS = {
     "total": "total error", "total_in": "total error, in-dataset",
     "total_out": "total error, out-of-dataset", "over": "overestimation",
     "over_in": "overestimation, in-dataset", "over_out": "overestimation, out-of-dataset",
 }
+# The DIQL paper's Table 1 (total error, overestimation) against its tabular Q-learning truth.
+PAPER_TABLE1 = {"dql": (1385.5, 3.68), "cql": (1254.1, -5.09), "iql": (418.6, 2.15),
+                "diql": (392.8, 1.96)}
+COMPARABILITY = (
+    "What is comparable: the definitions (sum of |Q - Q*| over pairs, mean of Q - Q*), the "
+    "sign of each method's mean error and the order of the methods. What is not: the "
+    "magnitudes. The paper publishes neither its map nor its reward scale nor its dataset, "
+    "and takes its truth from tabular Q-learning; offbench's map, rewards (-1 per step), "
+    "gamma and pair count are its own, so a total of 400 there and here measure different "
+    "things."
+)
+
+
+def qerror_basename(dataset_id: str) -> str:
+    """``<leaderboard stem>-qerror``: each dataset's table beside its leaderboard."""
+    return f"{slug(dataset_id)}{QERROR_SUFFIX}"
 
 
 def q_errors(q: np.ndarray, q_star: np.ndarray, in_dataset: np.ndarray) -> dict[str, Any]:
@@ -74,10 +96,11 @@ def grid_env(dataset, gamma: float):
 
     env_id = env_id_of(dataset)
     kwargs: dict[str, Any] = {}
-    spec = dataset.metadata.get("env_spec")
-    if spec:
+    env_spec = dataset.metadata.get("env_spec")
+    if env_spec:
         try:
-            kwargs = dict((json.loads(spec) if isinstance(spec, str) else spec).get("kwargs") or {})
+            loaded = json.loads(env_spec) if isinstance(env_spec, str) else env_spec
+            kwargs = dict(loaded.get("kwargs") or {})
         except (ValueError, TypeError, AttributeError):
             kwargs = {}
     inner = gym.make(env_id, **kwargs).unwrapped
@@ -87,15 +110,38 @@ def grid_env(dataset, gamma: float):
             f"use --dataset {GRID_DATASET} or another grid-world dataset"
         )
     return GridWorldEnv(layout=inner.layout, step_reward=inner.step_reward,
-                        goal_reward=inner.goal_reward, gamma=gamma)
+                        goal_reward=inner.goal_reward, gamma=gamma,
+                        observation=inner.observation)
+
+
+def horizon_of(dataset) -> int:
+    """The time limit of the dataset's env (100 for offbench's grid worlds)."""
+    import gymnasium as gym
+
+    from offbench.envs.evaluate import env_id_of
+
+    return int(gym.spec(env_id_of(dataset)).max_episode_steps or 100)
 
 
 def in_dataset_mask(dataset, env) -> np.ndarray:
     """(decision states, actions) bool: which pairs occur in the dataset."""
-    states = env.obs_to_state(dataset.observations.reshape(len(dataset), -1))
-    seen = np.zeros((env.num_cells, env.action_space.n), dtype=bool)
-    seen[np.atleast_1d(states), dataset.actions] = True
-    return seen[env.decision_states()]
+    from offbench.envs.support import support_from_data
+
+    return support_from_data(env, dataset.observations, dataset.actions)[env.decision_states()]
+
+
+def dataset_refs(dataset, gamma: float) -> dict[str, Any]:
+    """The env at ``gamma``, the dataset's support and its exact references there."""
+    from offbench.envs.support import references, support_from_data
+
+    env = grid_env(dataset, gamma)
+    support = support_from_data(env, dataset.observations, dataset.actions)
+    refs = references(env, support, horizon_of(dataset))
+    states = env.decision_states()
+    return {"env": env, "support": support, "mask": support[states], "states": states,
+            "q_star": refs["q_star"][states], "q_bc": refs["q_bc"][states],
+            "best": refs["support_optimal"], "coverage": refs["coverage"],
+            "horizon": horizon_of(dataset)}
 
 
 def agent_from_run(run_dir: Path, obs_dim: int, num_actions: int):
@@ -113,18 +159,28 @@ def agent_from_run(run_dir: Path, obs_dim: int, num_actions: int):
     return agent, ckpt
 
 
-def run_errors(run_dir: Path, dataset, mask: np.ndarray) -> dict[str, Any]:
-    """Q errors and Q - Q* of the agent saved in ``run_dir``."""
+def run_errors(run_dir: Path, dataset, refs_at) -> dict[str, Any]:
+    """Q errors against Q* and Q_bc, Q - Q*, and the greedy policy of the agent in ``run_dir``.
+
+    ``refs_at(gamma)`` gives :func:`dataset_refs` at the agent's own gamma.
+    """
+    from offbench.report.gridmaps import greedy_rollout
+
     obs_dim = dataset.observations.reshape(len(dataset), -1).shape[1]
     agent, ckpt = agent_from_run(run_dir, obs_dim, dataset.num_actions)
     gamma = float(ckpt["config"].get("gamma", 0.99))
-    env = grid_env(dataset, gamma)  # Q* at the gamma this agent was trained with
-    states = env.decision_states()
+    refs = refs_at(gamma)
+    env, states = refs["env"], refs["states"]
     q = agent.q_values(env.state_to_obs(states))
     q = q.detach().cpu().numpy() if hasattr(q, "detach") else np.asarray(q)
-    q_star = env.q_star()[states]
-    return {"errors": q_errors(q, q_star, mask), "diff": q - q_star, "update": ckpt["update"],
-            "gamma": gamma}
+    q = np.asarray(q, dtype=np.float64).reshape(len(states), -1)
+    actions = np.zeros(env.num_cells, dtype=np.int64)
+    actions[states] = q.argmax(axis=1)
+    errors = q_errors(q, refs["q_star"], refs["mask"])
+    errors.update({f"bc_{k}": v for k, v in q_errors(q, refs["q_bc"], refs["mask"]).items()})
+    return {"errors": errors, "diff": q - refs["q_star"], "update": ckpt["update"],
+            "gamma": gamma, "actions": actions,
+            "rollout": greedy_rollout(env, actions, refs["horizon"])}
 
 
 def check_q_learners(algos: list[str]) -> None:
@@ -139,33 +195,76 @@ def check_q_learners(algos: list[str]) -> None:
 
 def algo_row(algo: str, seeds: list[int], paths: list[Path], results: list[dict[str, Any]],
              runs_dir: Path) -> dict[str, Any]:
-    """One table row: each metric's mean, std and per-seed values over the seeds."""
+    """One table row: each metric's mean, std and per-seed values, and the greedy rollouts."""
     row: dict[str, Any] = {"algo": algo, "seeds": seeds,
                            "num_updates": sorted({r["update"] for r in results}),
-                           "runs": [p.relative_to(runs_dir).as_posix() for p in paths]}
-    for key in METRICS:
+                           "runs": [p.relative_to(runs_dir).as_posix() for p in paths],
+                           "greedy_outcome": [r["rollout"]["outcome"] for r in results],
+                           "greedy_return": [r["rollout"]["return"] for r in results],
+                           "reaches_goal": sum(r["rollout"]["outcome"] == "goal"
+                                               for r in results)}
+    for key in METRICS + BC_METRICS:
         vals = [r["errors"][key] for r in results if r["errors"][key] is not None]
         m, s = stats.mean_std(vals) if vals else (None, None)
         row[key] = {"mean": _r(m), "std": _r(s), "per_seed": [_r(v) for v in vals]}
     return row
 
 
-def table_doc(dataset, mask: np.ndarray, rows: list[dict[str, Any]], gammas: set[float]
+def table_doc(dataset, refs: dict[str, Any], rows: list[dict[str, Any]], gammas: set[float]
               ) -> dict[str, Any]:
+    mask, best = refs["mask"], refs["best"]
     return {
         "kind": KIND,
         "dataset": {"id": dataset.id, "sha256": dataset.sha256},
         "gamma": sorted(gammas),
         "pairs": {"in_dataset": int(mask.sum()), "out_of_dataset": int((~mask).sum()),
                   "total": int(mask.size)},
+        "references": {
+            "optimal_return": refs["env"].optimal_return(),
+            "support_optimal_return": best["return"],
+            "support_optimal_reaches_goal": best["reaches_goal"],
+            "coverage": round(refs["coverage"], 4), "horizon": refs["horizon"],
+        },
         "definitions": {
             "total": "sum over decision (state, action) pairs of |Q - Q*|",
             "over": "mean over pairs of Q - Q* (positive = overestimation)",
+            "bc_*": "the same against Q_bc, the batch-constrained optimum (value iteration "
+                    "through in-dataset pairs only)",
             "in/out": "pair occurs / does not occur in the dataset; total_in + total_out = total",
+            "greedy_outcome": "the greedy policy of Q followed from the start on the exact "
+                              "model: goal, wall (stays in place), loop, or time",
             "std": "sample std (ddof=1) over seeds",
         },
+        "paper_table1": {a: {"total": t, "over": o} for a, (t, o) in PAPER_TABLE1.items()},
+        "comparability": COMPARABILITY,
         "rows": rows,
     }
+
+
+def _existing_runs(algo: str, dataset, seeds: list[int], runs_dir: Path) -> list[Path]:
+    """The complete runs of ``algo`` x ``seeds``, or one line naming the first missing one."""
+    from offbench.train.runs import SUMMARY, run_path
+
+    paths = [run_path(runs_dir, dataset.id, algo, s) for s in seeds]
+    for seed, path in zip(seeds, paths, strict=True):
+        if not (path / SUMMARY).exists():
+            raise InvalidInputError(
+                f"no complete run of {algo} seed {seed} on {dataset.id} in {runs_dir}; "
+                "train it with `offbench eval`, or drop --no-train to let qerror train it"
+            )
+    return paths
+
+
+def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path, options: dict[str, Any],
+               train: bool, quiet: bool, refs_at) -> tuple[list[dict[str, Any]], list[Path]]:
+    from offbench.train import ensure_runs
+
+    if train:
+        paths = ensure_runs(algo, dataset, seeds, runs_dir, options, quiet,
+                            need_checkpoint=True)
+    else:
+        paths = _existing_runs(algo, dataset, seeds, runs_dir)
+    return [run_errors(p, dataset, refs_at) for p in paths], paths
 
 
 def run_qerror(
@@ -177,16 +276,19 @@ def run_qerror(
     out: str | Path = "leaderboards",
     overrides: dict[str, Any] | None = None,
     figure: bool = True,
+    maps: bool = True,
+    train: bool = True,
     quiet: bool = True,
 ) -> dict[str, Any]:
     """Train (or reuse) each algorithm x seed on a grid-world dataset and write Table 1.
 
-    Writes ``<out>/gridworld-qerror.{md,csv,json}`` and ``.png`` (heat maps of the mean
-    Q - Q* per cell and action); returns the JSON document. Bad arguments, a non-grid
-    dataset and an unwritable ``out`` fail before any training.
+    Writes ``<out>/<stem>-qerror.{md,csv,json}``, ``.png`` (heat maps of the mean Q - Q*
+    per cell and action) and, with ``maps``, ``<stem>-coverage.png`` and
+    ``<stem>-policy.png``; returns the JSON document. Bad arguments, a non-grid dataset and
+    an unwritable ``out`` fail before any training.
     """
     from offbench.data import catalog_entries, load_dataset
-    from offbench.train import ensure_runs, options_for
+    from offbench.train import options_for
 
     if not algos or not seeds:
         raise InvalidInputError("qerror needs at least one --algo and one seed")
@@ -194,24 +296,51 @@ def run_qerror(
     runs_dir, out = Path(runs_dir), check_writable(Path(out))
     per_algo = options_for(algos, dict(overrides or {}))
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
-    env = grid_env(dataset, 0.99)  # fails early on a non-grid dataset
-    mask = in_dataset_mask(dataset, env)
-    rows, diffs, gammas = [], {}, set()
+    cache: dict[float, dict[str, Any]] = {}
+
+    def refs_at(gamma: float) -> dict[str, Any]:
+        if gamma not in cache:
+            cache[gamma] = dataset_refs(dataset, gamma)
+        return cache[gamma]
+
+    refs = refs_at(0.99)  # fails early on a non-grid dataset
+    rows, diffs, policies, gammas = [], {}, {}, set()
     for algo in algos:
-        paths = ensure_runs(algo, dataset, seeds, runs_dir, per_algo[algo], quiet,
-                            need_checkpoint=True)
-        results = [run_errors(p, dataset, mask) for p in paths]
+        results, paths = score_algo(algo, dataset, seeds, runs_dir, per_algo[algo], train,
+                                    quiet, refs_at)
         diffs[algo] = np.mean([r["diff"] for r in results], axis=0)
         gammas |= {r["gamma"] for r in results}
         rows.append(algo_row(algo, seeds, paths, results, runs_dir))
-    doc = table_doc(dataset, mask, rows, gammas)
-    files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc)}
+        policies[algo] = {"actions": results[0]["actions"], "rollout": results[0]["rollout"],
+                          "note": f" (seed {seeds[0]}; {rows[-1]['reaches_goal']}/"
+                                  f"{len(seeds)} seeds reach the goal)"}
+    doc = table_doc(dataset, refs, rows, gammas)
+    base = qerror_basename(dataset.id)
+    files = {f"{base}.json": dump_json(doc), f"{base}.csv": render_csv(doc),
+             f"{base}.md": render_markdown(doc, figure, maps)}
     if figure:
-        files["png"] = heatmap_png(diffs, env, mask, dataset.id)
+        files[f"{base}.png"] = heatmap_png(diffs, refs["env"], refs["mask"], dataset.id)
+    if maps:
+        files.update(map_files(dataset.id, refs, policies))
     with locked(out):
-        for ext, data in files.items():
-            atomic_write(out / f"{BASENAME}.{ext}", data)
+        for name, data in files.items():
+            atomic_write(out / name, data)
     return doc
+
+
+def map_files(dataset_id: str, refs: dict[str, Any], policies: dict[str, Any]
+              ) -> dict[str, bytes]:
+    """The coverage map and the policy map, by file name."""
+    from offbench.report import gridmaps
+    from offbench.report.leaderboard import COVERAGE_SUFFIX, POLICY_SUFFIX
+
+    env, best = refs["env"], refs["best"]
+    return {
+        f"{slug(dataset_id)}{COVERAGE_SUFFIX}": gridmaps.coverage_png(
+            env, refs["support"], best["states"], dataset_id, best["return"]),
+        f"{slug(dataset_id)}{POLICY_SUFFIX}": gridmaps.policy_png(
+            env, policies, refs["support"], dataset_id),
+    }
 
 
 def _r(x: float | None) -> float | None:
@@ -224,39 +353,84 @@ def _cell(m: dict[str, Any]) -> str:
     return f"{m['mean']:.2f} ± {m['std']:.2f}" if m["std"] is not None else f"{m['mean']:.2f}"
 
 
-def render_markdown(doc: dict[str, Any]) -> str:
-    p = doc["pairs"]
+def _error_table(doc: dict[str, Any], keys: tuple[str, ...]) -> list[str]:
+    lines = ["| algorithm | seeds | updates | " + " | ".join(LABELS[k.removeprefix("bc_")] for k in keys)
+             + " |", "| --- | --- | --- |" + " --- |" * len(keys)]
+    for row in doc["rows"]:
+        updates = ", ".join(map(str, row["num_updates"]))
+        lines.append(f"| {row['algo']} | {len(row['seeds'])} | {updates} | "
+                     + " | ".join(_cell(row[k]) for k in keys) + " |")
+    return lines + [""]
+
+
+def _paper_table(doc: dict[str, Any]) -> list[str]:
+    lines = ["| algorithm | paper: total error | paper: overestimation | offbench: total error "
+             "vs Q* | offbench: overestimation vs Q* |", "| --- | --- | --- | --- | --- |"]
+    ours = {row["algo"]: row for row in doc["rows"]}
+    for algo in dict.fromkeys([*doc["paper_table1"], *ours]):
+        paper, row = doc["paper_table1"].get(algo), ours.get(algo)
+        cells = [f"{paper['total']:.1f}", f"{paper['over']:.2f}"] if paper else ["-", "-"]
+        cells += [_cell(row["total"]), _cell(row["over"])] if row else ["-", "-"]
+        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+    return lines + ["", doc["comparability"], ""]
+
+
+def render_markdown(doc: dict[str, Any], figure: bool = True, maps: bool = True) -> str:
+    from offbench.report.leaderboard import COVERAGE_SUFFIX, POLICY_SUFFIX
+
+    p, refs, did = doc["pairs"], doc["references"], doc["dataset"]["id"]
     lines = [
-        f"# Grid-world Q error against exact Q*: `{doc['dataset']['id']}`",
+        f"# Grid-world Q error against exact Q* and Q_bc: `{did}`",
         "",
         "Generated by `offbench qerror`; do not edit by hand (the DIQL paper's Table 1).",
         "",
         f"- dataset sha256: `{doc['dataset']['sha256']}`; gamma = "
         f"{', '.join(map(str, doc['gamma']))}",
         f"- (state, action) pairs: {p['total']} ({p['in_dataset']} in the dataset, "
-        f"{p['out_of_dataset']} out of it)",
-        "- total error = sum over (state, action) of abs(Q - Q*); overestimation = mean of "
-        "Q - Q* (positive: Q too high); in + out totals = total; mean ± std (ddof=1) over seeds",
+        f"{p['out_of_dataset']} out of it; coverage {refs['coverage']:.0%})",
+        f"- optimal return {refs['optimal_return']:g}; support-optimal return (the best with "
+        f"in-data actions only) {refs['support_optimal_return']:g}"
+        f" ({'reaches' if refs['support_optimal_reaches_goal'] else 'does not reach'} the goal)",
+        "- total error = sum over (state, action) of abs(Q - R); overestimation = mean of "
+        "Q - R (positive: Q too high); in + out totals = total; mean ± std (ddof=1) over seeds",
+        "- Q_bc: value iteration backing up only through in-dataset pairs, the fixed point "
+        "of in-sample learning (IQL as tau -> 1, DIQL at alpha = 1); out of the data it is "
+        "one backup of V_bc through the true transition",
         "",
-        "| algorithm | seeds | updates | " + " | ".join(LABELS[k] for k in METRICS) + " |",
-        "| --- | --- | --- |" + " --- |" * len(METRICS),
+        "## Against Q* (the true optimum)",
+        "",
+        *_error_table(doc, METRICS),
+        "## Against Q_bc (the batch-constrained optimum)",
+        "",
+        *_error_table(doc, BC_METRICS),
+        "## Greedy policy from the start (exact model)",
+        "",
+        "| algorithm | seeds reaching the goal | outcome per seed | return per seed |",
+        "| --- | --- | --- | --- |",
     ]
     for row in doc["rows"]:
-        updates = ", ".join(map(str, row["num_updates"]))
-        lines.append(f"| {row['algo']} | {len(row['seeds'])} | {updates} | "
-                     + " | ".join(_cell(row[k]) for k in METRICS) + " |")
-    lines += ["", f"![Q - Q* heat map]({BASENAME}.png)", ""]
+        lines.append(f"| {row['algo']} | {row['reaches_goal']}/{len(row['seeds'])} | "
+                     f"{', '.join(row['greedy_outcome'])} | "
+                     f"{', '.join(f'{x:g}' for x in row['greedy_return'])} |")
+    lines += ["", "## Beside the paper's Table 1", "", *_paper_table(doc)]
+    if figure:
+        lines += [f"![Q - Q* heat map]({qerror_basename(did)}.png)", ""]
+    if maps:
+        lines += [f"![coverage]({slug(did)}{COVERAGE_SUFFIX}) "
+                  f"![greedy policies]({slug(did)}{POLICY_SUFFIX})", ""]
     return "\n".join(lines)
 
 
 def render_csv(doc: dict[str, Any]) -> str:
-    header = ["algo", "n_seeds"] + [f"{k}_{s}" for k in METRICS for s in ("mean", "std")]
+    keys = METRICS + BC_METRICS
+    header = (["algo", "n_seeds"] + [f"{k}_{s}" for k in keys for s in ("mean", "std")]
+              + ["reaches_goal"])
     lines = [",".join(header)]
     for row in doc["rows"]:
         cells = [row["algo"], str(len(row["seeds"]))]
-        for k in METRICS:
+        for k in keys:
             cells += ["" if row[k][s] is None else repr(row[k][s]) for s in ("mean", "std")]
-        lines.append(",".join(cells))
+        lines.append(",".join(cells + [str(row["reaches_goal"])]))
     return "\n".join(lines) + "\n"
 
 
