@@ -22,6 +22,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -181,3 +182,24 @@ def available_memory() -> int | None:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (OSError, ValueError, AttributeError):
         return None
+
+
+class NotRegularFileError(OSError):
+    """A path that is a device, FIFO or folder where a regular file was expected."""
+
+
+def open_regular(path: str | Path) -> int:
+    """A read-only fd on ``path``, only if it is a regular file.
+
+    Files named by a manifest or a mirror index are untrusted: a symlink is not followed
+    (``OSError`` with ``errno.ELOOP``), a FIFO is not waited on, and a device, FIFO or
+    folder raises :class:`NotRegularFileError`. ``FileNotFoundError`` and permission
+    errors pass through; callers word them for their own context.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    fd = os.open(path, flags)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise NotRegularFileError(f"{path} is not a regular file")
+    os.set_blocking(fd, True)
+    return fd

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import stat
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +28,7 @@ import numpy as np
 from offbench.data.dataset import check_env_fields
 from offbench.data.integrity import check_arrays
 from offbench.errors import DamagedDataError, InvalidInputError
-from offbench.fs import finish_file
+from offbench.fs import NotRegularFileError, finish_file, open_regular
 
 FORMAT_NAME = "offbench-flat"
 FORMAT_VERSION = 1
@@ -160,23 +159,23 @@ def read_h5(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
 def _check_regular(path: Path, cap: int, name: str) -> None:
     """Open ``path`` the way the store opens any file a manifest names (no symlink
     followed, no FIFO waited on), so h5py only ever opens a readable regular file."""
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
     try:
-        fd = os.open(path, flags)
+        fd = open_regular(path)
     except FileNotFoundError:
         raise DamagedDataError(f"{name} is missing") from None
+    except NotRegularFileError:
+        raise DamagedDataError(f"{name} is not a regular file (a device, FIFO or folder)") \
+            from None
     except OSError as exc:
         why = "a symlink" if os.path.islink(path) else exc.strerror
         raise DamagedDataError(f"{name} cannot be read ({why})") from None
     try:
-        st = os.fstat(fd)
+        size = os.fstat(fd).st_size
     finally:
         os.close(fd)
-    if not stat.S_ISREG(st.st_mode):
-        raise DamagedDataError(f"{name} is not a regular file (a device, FIFO or folder)")
-    if st.st_size > cap:
+    if size > cap:
         raise DamagedDataError(
-            f"{name} has {st.st_size:,} bytes, over the cap of {cap:,}; raise "
+            f"{name} has {size:,} bytes, over the cap of {cap:,}; raise "
             f"{MAX_BYTES_ENV} if you trust it"
         )
 

@@ -26,7 +26,6 @@ import json
 import os
 import re
 import shutil
-import stat
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -253,10 +252,12 @@ def _open_regular(path: Path, remote: str):
     (a symlink, FIFO, device) is refused without blocking on it."""
     root = os.path.realpath(_local_root(remote))
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        fd = fs.open_regular(path)
     except FileNotFoundError:
         raise OffbenchError(f"{path} is missing from mirror '{remote}'; republish the mirror") \
             from None
+    except fs.NotRegularFileError:
+        fd = None
     except OSError as exc:
         if exc.errno != errno.ELOOP:
             raise OffbenchError(
@@ -265,14 +266,13 @@ def _open_regular(path: Path, remote: str):
             ) from None
         fd = None
     inside = os.path.realpath(path).startswith(root.rstrip(os.sep) + os.sep)
-    if fd is None or not stat.S_ISREG(os.fstat(fd).st_mode) or not inside:
+    if fd is None or not inside:
         if fd is not None:
             os.close(fd)
         raise DamagedDataError(
             f"{path} in mirror '{remote}' is not a regular file inside the mirror (a link, "
             "device or pipe); refusing it: republish the mirror with real files"
         )
-    os.set_blocking(fd, True)
     return os.fdopen(fd, "rb")
 
 

@@ -36,7 +36,15 @@ from offbench.data.hdf5 import ARRAYS, check_layout, read_checked, write_h5
 from offbench.data.ids import MAX_SEGMENTS, DatasetId, join_under, parse_id
 from offbench.data.integrity import check_arrays
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
-from offbench.fs import atomic_write, fsync_dir, make_dirs, remove_stale_temps, temp_name
+from offbench.fs import (
+    NotRegularFileError,
+    atomic_write,
+    fsync_dir,
+    make_dirs,
+    open_regular,
+    remove_stale_temps,
+    temp_name,
+)
 from offbench.fs import staging_dir as fs_staging_dir
 
 DATA_FILE = "data.h5"
@@ -128,19 +136,17 @@ def staging_dir() -> Iterator[Path]:
 def _open_regular(path: Path) -> int:
     """An fd on ``path`` only if it is a regular file (never following a symlink, never
     blocking on a FIFO); raises DamagedDataError otherwise."""
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
     try:
-        fd = os.open(path, flags)
+        return open_regular(path)
     except FileNotFoundError:
         raise DamagedDataError(f"{path.name} is missing") from None
+    except NotRegularFileError:
+        raise DamagedDataError(
+            f"{path.name} is not a regular file (a device, FIFO or folder)") from None
     except OSError as exc:
         if os.path.islink(path):
             raise DamagedDataError(f"{path.name} is a symlink, not a regular file") from None
         raise DamagedDataError(f"{path.name} cannot be read ({exc.strerror})") from None
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise DamagedDataError(f"{path.name} is not a regular file (a device, FIFO or folder)")
-    return fd
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
