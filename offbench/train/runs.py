@@ -26,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from filelock import FileLock, Timeout
 
@@ -192,7 +193,6 @@ def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
     import platform
 
     import gymnasium as gym
-    import numpy as np
 
     from offbench._version import __version__
     from offbench.envs.evaluate import env_kwargs_of, eval_seed
@@ -344,7 +344,7 @@ class RunGroup:
         """Append each seed's evaluation and keep its best; returns the mean returns."""
         means = []
         for k, (rets, run_dir) in enumerate(zip(returns, self.dirs, strict=True)):
-            mean = float(sum(rets) / len(rets))
+            mean = float(np.mean(rets))  # numpy's pairwise sum, as the runs always used
             norm = normalize(mean)
             norm = None if norm is None else float(norm)
             append_jsonl(run_dir / EVALS, {"update": update, "returns": rets,
