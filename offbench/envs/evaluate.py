@@ -49,8 +49,9 @@ def eval_seed(seed: int) -> int:
 
 def make_eval_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
     """A synchronous vector env (one process: no workers to fight over two cores)."""
-    import offbench.envs  # noqa: F401  (registers the grid world)
+    from offbench.envs import check_env_id  # also registers the grid world
 
+    check_env_id(env_id)  # a `module:Env` id would make Gymnasium import that module
     try:
         return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **kwargs)
     except gym.error.Error as exc:

@@ -19,7 +19,6 @@ policy logits).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -89,21 +88,12 @@ def q_errors(q: np.ndarray, q_star: np.ndarray, in_dataset: np.ndarray) -> dict[
 
 def grid_env(dataset, gamma: float):
     """The grid world the dataset was collected on, with ground truth at ``gamma``."""
-    import gymnasium as gym
-
-    from offbench.envs.evaluate import env_id_of
+    from offbench.envs import make_env
+    from offbench.envs.evaluate import env_id_of, env_kwargs_of
     from offbench.envs.gridworld import GridWorldEnv
 
     env_id = env_id_of(dataset)
-    kwargs: dict[str, Any] = {}
-    env_spec = dataset.metadata.get("env_spec")
-    if env_spec:
-        try:
-            loaded = json.loads(env_spec) if isinstance(env_spec, str) else env_spec
-            kwargs = dict(loaded.get("kwargs") or {})
-        except (ValueError, TypeError, AttributeError):
-            kwargs = {}
-    inner = gym.make(env_id, **kwargs).unwrapped
+    inner = make_env(env_id, **env_kwargs_of(dataset)).unwrapped
     if not isinstance(inner, GridWorldEnv):
         raise InvalidInputError(
             f"dataset {dataset.id} is from {env_id}, not a grid world; qerror needs exact Q*: "
