@@ -81,6 +81,10 @@ _Steps = Annotated[_Count, typer.Option(
 _EvalEvery = Annotated[_Count, typer.Option(
     "--eval-every", help=f"Evaluate and checkpoint every K updates (default "
     f"{_DEFAULTS.eval_every}).")]
+_Precision = Annotated[str | None, typer.Option(
+    "--precision", help="fp32, or bf16: mixed precision (bfloat16 matrix products under "
+    "torch.autocast), for CPUs with AVX512-BF16 or AMX; recorded in the run protocol "
+    "(default fp32).")]
 _EvalEpisodes = Annotated[_Count, typer.Option(
     "--eval-episodes", help=f"Greedy episodes per evaluation (default "
     f"{_DEFAULTS.eval_episodes}).")]
@@ -97,6 +101,7 @@ def eval_cmd(
     steps: _Steps = None,
     eval_every: _EvalEvery = None,
     eval_episodes: _EvalEpisodes = None,
+    precision: _Precision = None,
     out: Annotated[str, typer.Option("--out", help="Folder for run directories.")] = "runs",
     resume: Annotated[bool, typer.Option("--resume", help="Continue interrupted runs from "
                                          "their last checkpoint.")] = False,
@@ -119,7 +124,7 @@ def eval_cmd(
         return
     overrides = parse_sets(set_ or [])
     for key, value in (("num_updates", steps), ("eval_every", eval_every),
-                       ("eval_episodes", eval_episodes)):
+                       ("eval_episodes", eval_episodes), ("precision", precision)):
         if value is not None:
             overrides[key] = value
     seed_list = parse_seeds(seeds)

@@ -34,6 +34,7 @@ from offbench.envs.evaluate import (
     make_eval_env,
 )
 from offbench.errors import OffbenchError
+from offbench.train.precision import autocast, check_supported
 from offbench.train.protocol import RunProtocol
 from offbench.train.runs import RunGroup, provenance
 
@@ -84,6 +85,7 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
             return group.summaries()
         config = configs[0]
         device = getattr(config, "device", "cpu")
+        check_supported(protocol.precision, device)
         torch.set_num_threads(max(1, int(getattr(config, "threads", 1))))
         # Adam's second moments turn denormal after a few hundred updates and slow its
         # kernels ~10x on CPU; flushing them to zero changes no result that matters.
@@ -112,7 +114,8 @@ def _pretrain(agent, data: Transitions, generators: list, group: RunGroup) -> No
     if not callable(pretrain):
         return
     t = time.perf_counter()
-    metrics = pretrain(data, generators) or {}
+    with autocast(group.protocol.precision, agent.config.device):
+        metrics = pretrain(data, generators) or {}
     group.times["pretrain"] = time.perf_counter() - t
     group.log(0, _records(metrics, 1, len(generators)), phase="pretrain")
 
@@ -123,13 +126,16 @@ def _optimise(stack, data: Transitions, generators: list, group: RunGroup, envs,
     protocol, agent, n = group.protocol, stack.agent, group.protocol.num_updates
     seeds = [eval_seed(c.seed) for c in group.configs]
     batch_size = group.configs[0].batch_size
+    precision, device = protocol.precision, group.configs[0].device
     sums: dict[str, Any] = {}
     with _progress(quiet) as bar:
         task = bar.add_task(f"{group.algo} seeds {','.join(str(c.seed) for c in group.configs)}",
                             total=n, completed=group.start, ups="-", last_eval="-")
         tick, tick_u = time.perf_counter(), group.start
         for u in range(group.start + 1, n + 1):
-            for k, v in agent.update(data.sample(batch_size, generators)).items():
+            with autocast(precision, device):
+                metrics = agent.update(data.sample(batch_size, generators))
+            for k, v in metrics.items():
                 sums[k] = sums[k] + v if k in sums else v
             is_eval = u % protocol.eval_every == 0 or u == n
             if not (is_eval or u % protocol.log_every == 0):

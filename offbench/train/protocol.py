@@ -12,11 +12,13 @@ from typing import Any
 
 from offbench import fs
 from offbench.errors import InvalidInputError
+from offbench.train.precision import check_precision
 
 # More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
 MAX_SEEDS = 1000
 _FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
           "eval_episodes": "--eval-episodes", "log_every": "--set log_every"}
+_TEXT_FLAGS = {"precision": "--precision"}
 
 
 @dataclass(frozen=True)
@@ -27,26 +29,29 @@ class RunProtocol:
     eval_every: int = 1000
     eval_episodes: int = 10
     log_every: int = 100
+    precision: str = "fp32"  # "bf16": mixed precision (offbench.train.precision)
 
     def __post_init__(self) -> None:
         for name, flag in _FLAGS.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise InvalidInputError(f"{flag} must be a positive integer, got {value!r}")
+        check_precision(self.precision)
 
     @classmethod
     def split(cls, overrides: dict[str, Any] | None) -> tuple[RunProtocol, dict[str, Any]]:
         """(protocol, the agent's own overrides) from ``--set``-style overrides."""
-        agent, mine = {}, {}
+        agent, mine, text = {}, {}, {}
         for key, value in (overrides or {}).items():
-            (mine if key in _FLAGS else agent)[key] = value
+            target = mine if key in _FLAGS else text if key in _TEXT_FLAGS else agent
+            target[key] = value
         try:
             parsed = {k: int(v) for k, v in mine.items()}
         except (TypeError, ValueError):
             key = next(k for k, v in mine.items() if not str(v).strip().lstrip("-").isdigit())
             raise InvalidInputError(
                 f"{_FLAGS[key]} must be a positive integer, got {mine[key]!r}") from None
-        return cls(**parsed), agent
+        return cls(**parsed, **{k: str(v).strip() for k, v in text.items()}), agent
 
     @classmethod
     def of_config(cls, config: Any) -> RunProtocol:

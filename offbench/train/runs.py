@@ -47,7 +47,7 @@ CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
 LOCK = ".lock"
 RUN_FILES = (CONFIG, METRICS, EVALS, CHECKPOINT, SUMMARY)
-_PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every")
+_PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision")
 
 # Set in worker processes: a worker whose parent died stops at its next log point.
 _PARENT_PID: int | None = None

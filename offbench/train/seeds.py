@@ -127,12 +127,14 @@ def run_seeds(
     from offbench.agents import make_config
     from offbench.data import catalog_entries, load_dataset
     from offbench.train.loop import check_trainable
+    from offbench.train.precision import check_supported
 
     check_seed_count(seeds)
     split, agent_over = RunProtocol.split(overrides)
     protocol = protocol or split
     agent_cls = get_algo(algo)
     config = protocol.apply_to(make_config(agent_cls, agent_over))
+    check_supported(protocol.precision, getattr(config, "device", "cpu"))
     runs.ensure_writable(out)
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
     check_trainable(dataset)
