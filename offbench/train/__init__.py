@@ -8,8 +8,11 @@ from __future__ import annotations
 # The embedded default dataset of `offbench eval` (a small standard CartPole dataset
 # bundled with the repo); the one place that names it.
 DEFAULT_DATASET = "offbench/cartpole/dqlrnd-v0"
+# The one default runs folder: every command that writes or reads runs uses it unless
+# told otherwise (the committed leaderboards/ is only ever named explicitly).
+DEFAULT_RUNS = "runs"
 
-__all__ = ["DEFAULT_DATASET", "RunProtocol", "ensure_runs", "options_for", "parse_seeds",
+__all__ = ["DEFAULT_DATASET", "DEFAULT_RUNS", "RunProtocol", "ensure_runs", "options_for", "parse_seeds",
            "run_path", "run_seeds", "train", "train_stacked"]
 
 _LAZY = {"train": "loop", "train_stacked": "loop", "run_seeds": "seeds", "run_path": "runs",
