@@ -35,6 +35,13 @@ class BadProtocolError(OffbenchError):
     """A run protocol that cannot be honoured (options differ from a run being resumed, ...)."""
 
 
+class NotInstalledError(OffbenchError, LookupError):
+    """A dataset id the local store does not hold; the message says how to get it.
+
+    Not an ``UnknownIdError``: a standard id is known, just not downloaded yet.
+    """
+
+
 class BusyError(OffbenchError):
     """A folder is in use by another live offbench process."""
 

@@ -125,3 +125,28 @@ def plant_in_mirror(root, dataset_id: str, build) -> None:
         files[name] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
     index = {"datasets": {dataset_id: {"files": files, "metadata": {}}}}
     (root / "index.json").write_text(json.dumps(index))
+
+
+def write_budget_cut(dataset_id: str = "test/hand/cut-v0") -> str:
+    """Three episodes under a 3-step time limit: terminated after 2 steps (return 2),
+    truncated by the time limit after 3 (return 3), then cut by the collection budget
+    after 2 (return 20: the largest, so a maximum that counted it would show)."""
+    import json
+
+    from offbench.data import store
+
+    rec = EpisodeRecorder()
+    rec.reset([0.0, 0.0])
+    rec.step(0, 1.0, [1.0, 0.0], False, False)
+    rec.step(1, 1.0, [2.0, 0.0], True, False)
+    rec.reset([0.0, 1.0])
+    for i in range(3):
+        rec.step(1, 1.0, [0.0, 2.0 + i], False, i == 2)
+    rec.reset([5.0, 5.0])
+    rec.step(2, 10.0, [6.0, 5.0], False, False)
+    rec.step(2, 10.0, [7.0, 5.0], False, False)  # the budget ends here: the recorder closes it
+    spec = {"id": "test/Hand-v0", "max_episode_steps": 3}
+    store.write_dataset(dataset_id, rec.arrays(), observation_space=OBS_SPACE,
+                        action_space=ACT_SPACE,
+                        metadata={"env_id": None, "env_spec": json.dumps(spec)})
+    return dataset_id

@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+import offbench
 from offbench.data import store
 from tests._cli import one_line_error, run
 from tests._data_fixtures import collect_random, write_hand_built
@@ -137,3 +138,29 @@ def test_list_says_which_dataset_supersedes_an_old_version():
     rows = {r["id"]: r for r in json.loads(run("datasets", "list", "--json").stdout)}
     assert rows["offbench/gridworld/random-v0"]["superseded_by"] == "offbench/gridworld/partial-v1"
     assert "superseded_by" not in rows["offbench/gridworld/partial-v1"]
+
+
+def test_info_reports_the_budget_cut_episode_apart_from_the_returns():
+    from tests._data_fixtures import write_budget_cut
+
+    did = write_budget_cut()
+    info = json.loads(run("datasets", "info", did, "--json").stdout)
+    assert (info["mean_return"], info["min_return"], info["max_return"]) == (2.5, 2.0, 3.0)
+    assert info["complete_episodes"] == 2 and info["fragment_episodes"] == 0
+    assert info["cut_episodes"] == [{"episode": 2, "length": 2, "return": 20.0}]
+    r = run("datasets", "info", did)
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.replace("│", " ").split())
+    assert "2 (ended by termination, or the 3-step time limit)" in text
+    assert "mean 2.50 (min 2.0, max 3.0; complete episodes)" in text
+    assert "episode 2: 2 steps, return 20.0 (stopped by the collection budget" in text
+
+
+def test_info_of_a_collected_dataset_adds_up():
+    did = collect_random("t/cp/random-v0", steps=300, seed=3)
+    info = json.loads(run("datasets", "info", did, "--json").stdout)
+    ds = offbench.load_dataset(did)
+    cut = info["cut_episodes"]
+    assert info["complete_episodes"] + len(cut) == ds.num_episodes
+    assert len(cut) == 1 and cut[0]["length"] == ds.episode_lengths[-1] < 500
+    assert info["max_return"] == max(ds.episode_returns[:-1])

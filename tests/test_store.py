@@ -246,3 +246,39 @@ def test_manifest_carries_minari_metadata_and_provenance():
         assert key in meta, key
     assert json.loads(meta["env_spec"])["id"] == "CartPole-v1"
     assert m["files"]["data.h5"]["size"] == (store.dataset_dir(did) / "data.h5").stat().st_size
+
+
+def test_episode_summary_keeps_the_budget_cut_episode_out_of_the_returns():
+    from tests._data_fixtures import write_budget_cut
+
+    ds = offbench.load_dataset(write_budget_cut())
+    # the recorder flags the cut episode as truncated: only the time limit tells them apart
+    np.testing.assert_array_equal(ds.truncations[ds.episode_ends - 1], [False, True, True])
+    assert ds.time_limit == 3
+    np.testing.assert_array_equal(ds.episode_complete, [True, True, False])
+    assert ds.episode_summary() == {
+        "complete_episodes": 2, "mean_return": 2.5, "min_return": 2.0, "max_return": 3.0,
+        "cut_episodes": [{"episode": 2, "length": 2, "return": 20.0}],
+        "fragment_episodes": 0, "time_limit": 3,
+    }
+
+
+def test_episode_summary_without_a_time_limit_counts_every_truncation_complete():
+    ds = offbench.load_dataset(write_hand_built())  # terminated, truncated, terminated
+    assert ds.time_limit is None
+    s = ds.episode_summary()
+    assert s["complete_episodes"] == 3 and s["cut_episodes"] == [] and s["max_return"] == 7.0
+    assert s["mean_return"] == pytest.approx(12.0 / 3)
+
+
+def test_one_step_samples_are_fragments_not_a_cut_episode():
+    from offbench.collect import collect
+    from offbench.envs import GRIDWORLD_ID
+
+    ds = offbench.load_dataset(collect(GRIDWORLD_ID, "gridworld-uniform", 300, 0, "t/grid-v0"))
+    s = ds.episode_summary()
+    ended = ds.terminations[ds.episode_ends - 1]
+    assert ds.num_episodes == 300 and s["time_limit"] == 100
+    # a one-step sample is complete only if it enters the goal; the rest are fragments
+    assert s["complete_episodes"] == int(ended.sum()) and s["cut_episodes"] == []
+    assert s["fragment_episodes"] == 300 - int(ended.sum()) > 0

@@ -11,9 +11,8 @@ from rich.text import Text
 
 from offbench.cli import datasets_app
 from offbench.cli._common import console, fail, print_json
-from offbench.data import catalog_entries, dataset_rows, known_ids, load_dataset, store
+from offbench.data import catalog_entries, dataset_rows, load_dataset, not_installed, store
 from offbench.data.ids import parse_id
-from offbench.errors import did_you_mean
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
@@ -65,7 +64,6 @@ def _info(did: str) -> dict:
     if store.exists(did):  # installed, or a damaged folder (load_installed says why)
         ds = store.load_installed(did, check=False)
         manifest = store.load_manifest(store.dataset_dir(did), did)
-        rets = ds.episode_returns
         # Shown, not trusted: info must describe a damaged dataset too, and say so.
         problems = store.verify(did)
         return {
@@ -75,14 +73,14 @@ def _info(did: str) -> dict:
             "path": str(store.dataset_dir(did)),
             "files": manifest["files"],
             "metadata": manifest.get("metadata", {}),
-            "mean_return": float(rets.mean()),
-            "min_return": float(rets.min()),
-            "max_return": float(rets.max()),
+            **ds.episode_summary(),
         }
     entry = catalog_entries().get(did)
     if entry is not None:
-        return {"id": did, "installed": False, **entry}
-    ds = load_dataset(did)  # a local Minari dataset, or a did-you-mean error
+        # Described from the catalog, not downloaded: info never changes the store.
+        return {**entry, "id": did, "installed": False,
+                "status": f"not installed; `offbench download {did}` installs it"}
+    ds = load_dataset(did, download=False)  # a local Minari dataset, or a did-you-mean error
     return {
         "id": did,
         "installed": False,
@@ -90,6 +88,7 @@ def _info(did: str) -> dict:
         "metadata": ds.metadata,
         "total_steps": len(ds),
         "total_episodes": ds.num_episodes,
+        **ds.episode_summary(),
     }
 
 
@@ -114,9 +113,8 @@ def _info_table(did: str, info: dict) -> Table:
     for name, f in (info.get("files") or {}).items():
         add(f"{name} size", f"{f['size']:,} bytes")
         add(f"{name} sha256", f["sha256"])
-    if info.get("mean_return") is not None:
-        add("episode return", f"mean {info['mean_return']:.2f} "
-            f"(min {info['min_return']:.1f}, max {info['max_return']:.1f})")
+    for k, v in _return_rows(info):
+        add(k, v)
     add("ref_min_score", _ref(meta, "min"))
     add("ref_max_score", _ref(meta, "max"))
     add("algorithm_name", meta.get("algorithm_name"))
@@ -127,6 +125,28 @@ def _info_table(did: str, info: dict) -> Table:
     if isinstance(versions, dict):
         add("versions", ", ".join(f"{k} {v}" for k, v in versions.items()))
     return table
+
+
+def _return_rows(info: dict) -> list[tuple[str, str]]:
+    """Returns over complete episodes; the budget-cut episode and fragments apart."""
+    if "complete_episodes" not in info:  # a catalog entry: its one recorded mean
+        mean = info.get("mean_return")
+        shown = isinstance(mean, (int, float)) and not isinstance(mean, bool)
+        return [("mean return (catalog)", f"{mean:.2f}")] if shown else []
+    n = info["complete_episodes"]
+    limit = f", or the {info['time_limit']}-step time limit" if info.get("time_limit") else ""
+    rows = [("complete episodes", f"{n:,} (ended by termination{limit})")]
+    if n:
+        rows.append(("episode return", f"mean {info['mean_return']:.2f} (min "
+                     f"{info['min_return']:.1f}, max {info['max_return']:.1f}; complete episodes)"))
+    for cut in info["cut_episodes"]:
+        rows.append(("cut episode", f"episode {cut['episode']:,}: {cut['length']:,} steps, "
+                     f"return {cut['return']:.1f} (stopped by the collection budget; "
+                     "not in the returns above)"))
+    if info["fragment_episodes"]:
+        rows.append(("fragments", f"{info['fragment_episodes']:,} episodes end before "
+                     "termination or the time limit (samples, not whole trajectories)"))
+    return rows
 
 
 def _ref(meta: dict, which: str) -> str | None:
@@ -149,10 +169,7 @@ def verify_cmd(
     if dataset_id is not None:
         did = str(parse_id(dataset_id))
         if not store.exists(did):
-            fail(
-                f"{did} is not installed.{did_you_mean(did, known_ids())} "
-                "`offbench datasets list` shows what is"
-            )
+            raise not_installed(did, consequence=", so there is nothing to verify")
         results = {did: store.verify(did, content=True)}
     else:
         results = {
@@ -185,7 +202,7 @@ def delete_cmd(
     """Remove an installed dataset from the local store."""
     did = str(parse_id(dataset_id))
     if not store.exists(did):
-        fail(f"{did} is not installed.{did_you_mean(did, store.installed_ids())}")
+        raise not_installed(did, consequence=", so there is nothing to delete")
     store.delete(did, force=force)
     console.print(f"deleted {did}")
 
@@ -203,5 +220,9 @@ def export_cmd(
         fail("choose a target format: --to-minari")
     from offbench.data.minari_io import export_to_minari, minari_root
 
-    target = export_to_minari(load_dataset(dataset_id), minari_id)
+    did = str(parse_id(dataset_id))
+    if did in catalog_entries() and not store.exists(did):
+        # Export reads the local copy only: downloading is `offbench download`'s job.
+        raise not_installed(did, consequence=", so there is nothing to export")
+    target = export_to_minari(load_dataset(did, download=False), minari_id)
     console.print(f"wrote Minari dataset {target} under {minari_root()}", markup=False)

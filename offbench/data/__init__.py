@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 from offbench.data.dataset import Dataset
+from offbench.data.ids import NotInstalledError
 from offbench.errors import UnknownIdError, did_you_mean
 
 
@@ -15,11 +19,16 @@ def known_ids() -> list[str]:
     return sorted(set(store.installed_ids()) | set(local_minari_ids()) | set(standard_ids()))
 
 
-def load_dataset(dataset_id: str, download: bool = False) -> Dataset:
+def load_dataset(dataset_id: str, download: bool = True, remote: str | None = None) -> Dataset:
     """Load a dataset by id as flat transition arrays (see ``Dataset``).
 
-    Looks in offbench's store first, then among local Minari datasets; with
-    ``download=True`` a missing standard dataset is fetched from the mirror.
+    Looks in offbench's store first, then among local Minari datasets. A standard
+    (catalog) id that is not installed yet is downloaded on first use, as D4RL's loader
+    does (Minari's ``download`` keyword, D4RL's default): from ``remote``, else
+    ``$OFFBENCH_REMOTE``, else the bundled mirror; it is
+    verified, installed, and its location printed once on stderr. ``download=False``
+    refuses instead (``NotInstalledError``). An id outside the catalog is fetched only
+    from a mirror named by ``remote`` or ``$OFFBENCH_REMOTE``.
     """
     from offbench.data import store
     from offbench.data.ids import parse_id
@@ -30,16 +39,44 @@ def load_dataset(dataset_id: str, download: bool = False) -> Dataset:
         return store.load_installed(did)
     if did in local_minari_ids():
         return load_minari(did)
-    if download:
-        from offbench.data.mirror import download as fetch
-
-        fetch(did)
-        return store.load_installed(did)
+    standard = did in catalog_entries()
+    if download and (standard or remote or os.environ.get("OFFBENCH_REMOTE")):
+        return _download_and_load(did, remote)
+    if standard:
+        raise not_installed(did, python=True)
     hint = did_you_mean(did, known_ids())
     raise UnknownIdError(
         f"unknown dataset '{did}'.{hint} `offbench datasets list` shows what is available"
         + ("" if hint else "; `offbench download ID` fetches a standard one")
     )
+
+
+def _download_and_load(did: str, remote: str | None) -> Dataset:
+    from offbench.data import store
+    from offbench.data.mirror import default_remote
+    from offbench.data.mirror import download as fetch
+
+    remote = remote or default_remote()
+    path = fetch(did, remote=remote)
+    # One line, as D4RL prints its downloads: where the bytes now live, for `du` or `rm`.
+    print(f"offbench: installed {did} at {path} (from {remote})", file=sys.stderr)
+    return store.load_installed(did)
+
+
+def not_installed(did: str, python: bool = False, consequence: str = "") -> NotInstalledError:
+    """The error for an id the store lacks, saying how to get it.
+
+    ``consequence`` (e.g. ", so there is nothing to delete") follows "is not installed";
+    ``python`` adds the ``load_dataset`` call beside the command. A non-standard id gets
+    a did-you-mean (never itself) instead of a download hint.
+    """
+    if did in catalog_entries():
+        fix = f"run `offbench download {did}`" + (
+            f" or call load_dataset('{did}', download=True)" if python else "")
+        return NotInstalledError(f"dataset {did} is not installed{consequence}; {fix}")
+    hint = did_you_mean(did, known_ids())
+    return NotInstalledError(f"dataset {did} is not installed{consequence}.{hint} "
+                             "`offbench datasets list` shows what is")
 
 
 def catalog_entries() -> dict[str, dict]:

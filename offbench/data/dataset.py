@@ -78,6 +78,52 @@ class Dataset:
         return np.add.reduceat(self.rewards.astype(np.float64), self.episode_starts)
 
     @property
+    def time_limit(self) -> int | None:
+        """The env's ``max_episode_steps`` as recorded in ``env_spec``, if any."""
+        spec = self.metadata.get("env_spec")
+        try:
+            spec = json.loads(spec) if isinstance(spec, str) else spec
+        except (ValueError, RecursionError):
+            return None
+        limit = spec.get("max_episode_steps") if isinstance(spec, dict) else None
+        return limit if isinstance(limit, int) and not isinstance(limit, bool) else None
+
+    @property
+    def episode_complete(self) -> np.ndarray:
+        """Per episode: whether it ended by termination or by the env's time limit.
+
+        Not a flag test alone: offbench's recorder marks the episode that a collection
+        budget cuts as truncated (the MDP goes on), so a truncation counts as the time
+        limit's only at (or past) ``time_limit`` steps; with no known limit, any truncation.
+        """
+        last = self.episode_ends - 1
+        timed_out = self.truncations[last]
+        if self.time_limit is not None:
+            timed_out = timed_out & (self.episode_lengths >= self.time_limit)
+        return self.terminations[last] | timed_out
+
+    def episode_summary(self) -> dict[str, Any]:
+        """Returns over complete episodes, with the episode a collection budget cut apart.
+
+        The cut episode is the last one when it is incomplete and no earlier one is: the
+        budget stopped a trajectory. Incomplete episodes elsewhere mean the data is not
+        whole trajectories (one-step samples, slices); they are counted as fragments.
+        """
+        complete = self.episode_complete
+        rets, lengths = self.episode_returns, self.episode_lengths
+        cut: list[dict[str, Any]] = []
+        if complete.size and not complete[-1] and complete[:-1].all():
+            cut = [{"episode": self.num_episodes - 1, "length": int(lengths[-1]),
+                    "return": float(rets[-1])}]
+        done = rets[complete]
+        stats = ({"mean_return": float(done.mean()), "min_return": float(done.min()),
+                  "max_return": float(done.max())} if done.size
+                 else dict.fromkeys(("mean_return", "min_return", "max_return")))
+        return {"complete_episodes": int(complete.sum()), **stats, "cut_episodes": cut,
+                "fragment_episodes": int((~complete).sum()) - len(cut),
+                "time_limit": self.time_limit}
+
+    @property
     def final_observations(self) -> np.ndarray:
         return self.next_observations[self.episode_ends - 1]
 

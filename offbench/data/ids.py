@@ -12,7 +12,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from offbench.errors import InvalidInputError
+from offbench.errors import InvalidInputError, NotInstalledError  # noqa: F401 (re-exported)
 
 MAX_ID_LENGTH = 200
 MAX_SEGMENT_LENGTH = 80

@@ -38,7 +38,7 @@ from filelock import FileLock
 from offbench import fs
 from offbench.data import store
 from offbench.data.catalog import bundled_mirror, load_catalog
-from offbench.data.ids import join_under, parse_id, relative_path
+from offbench.data.ids import NotInstalledError, join_under, parse_id, relative_path
 from offbench.errors import (
     DamagedDataError,
     InvalidInputError,
@@ -544,11 +544,10 @@ def publish(dataset_ids: list[str], to: str | Path) -> Path:
     root = Path(to).expanduser()
     ids = list(dict.fromkeys(str(parse_id(d)) for d in dataset_ids))
     for did in ids:
-        if not store.is_installed(did):
-            raise UnknownIdError(
-                f"{did} is not installed, so it cannot be published."
-                f"{did_you_mean(did, store.installed_ids())}"
-            )
+        if not store.exists(did):
+            fix = (f" `offbench download {did}` installs it" if did in load_catalog()
+                   else did_you_mean(did, store.installed_ids()))
+            raise NotInstalledError(f"{did} is not installed, so it cannot be published.{fix}")
         problems = store.verify(did)
         if problems:
             raise DamagedDataError(

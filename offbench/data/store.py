@@ -33,9 +33,9 @@ from minari.serialization import serialize_space
 
 from offbench.data.dataset import Dataset, next_observations_from
 from offbench.data.hdf5 import ARRAYS, check_layout, read_checked, write_h5
-from offbench.data.ids import MAX_SEGMENTS, DatasetId, join_under, parse_id
+from offbench.data.ids import MAX_SEGMENTS, DatasetId, NotInstalledError, join_under, parse_id
 from offbench.data.integrity import check_arrays
-from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
+from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError
 from offbench.fs import (
     NotRegularFileError,
     atomic_write,
@@ -498,7 +498,8 @@ def delete(dataset_id: str, force: bool = False) -> None:
     did = str(parse_id(dataset_id))
     path = dataset_dir(did)
     if not os.path.lexists(path):
-        raise UnknownIdError(f"{did} is not installed; `offbench datasets list` shows what is")
+        raise NotInstalledError(f"{did} is not installed, so there is nothing to delete; "
+                                "`offbench datasets list` shows what is")
     with store_lock():
         _check_deletable(did, path, force)
         # Renamed first, so a reader never sees a half-deleted folder; the hidden name
@@ -540,7 +541,7 @@ def load_installed(dataset_id: str, check: bool = True) -> Dataset:
     fix = (f"delete it with `offbench datasets delete --force {did}` and download or "
            "collect it again")
     if not os.path.lexists(path):
-        raise UnknownIdError(f"{did} is not installed; `offbench datasets list` shows what is")
+        raise NotInstalledError(f"{did} is not installed; `offbench datasets list` shows what is")
     try:
         manifest = load_manifest(path, did)
     except DamagedDataError as exc:

@@ -1,4 +1,10 @@
-"""offbench's own Gymnasium environments; importing this module registers them."""
+"""offbench's own Gymnasium environments; importing this module registers them.
+
+``register_envs`` is also the target of offbench's ``gymnasium.envs`` entry point, the
+plugin group Gymnasium 0.26-0.29 loaded on ``import gymnasium``. Gymnasium 1.0 removed
+that loader, so on the Gymnasium offbench requires, ``gym.make`` finds these ids after
+``import offbench`` (which imports no torch) or as ``gym.make("offbench:ID")``.
+"""
 
 from __future__ import annotations
 
@@ -13,18 +19,28 @@ GRIDWORLD_ROWCOL_ID = "offbench/GridWorld-4x8-rowcol-v0"
 # env id -> the GridWorldEnv keyword arguments of that variant
 GRIDWORLD_VARIANTS = {GRIDWORLD_ID: {}, GRIDWORLD_ROWCOL_ID: {"observation": "rowcol"}}
 
-for _id, _kwargs in GRIDWORLD_VARIANTS.items():
-    # Re-importing (e.g. after importlib.reload) must not re-register: Gymnasium warns on that.
-    if _id not in gymnasium.registry:
-        gymnasium.register(
-            id=_id,
-            entry_point="offbench.envs.gridworld:GridWorldEnv",
-            max_episode_steps=100,
-            kwargs=dict(_kwargs),
-        )
+
+def register_envs() -> None:
+    """Register offbench's environments with Gymnasium; a no-op for ids already there.
+
+    Idempotent because it runs twice when Gymnasium loads the plugin (the import of this
+    module registers, then the entry point calls this) and Gymnasium warns on a
+    re-registration. The entry point is a string, so nothing heavy is imported here.
+    """
+    for env_id, kwargs in GRIDWORLD_VARIANTS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="offbench.envs.gridworld:GridWorldEnv",
+                max_episode_steps=100,
+                kwargs=dict(kwargs),
+            )
+
+
+register_envs()
 
 __all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GRIDWORLD_ROWCOL_ID", "GRIDWORLD_VARIANTS",
-           "GridWorldEnv", "check_env_id", "make_env"]
+           "GridWorldEnv", "check_env_id", "make_env", "register_envs"]
 
 
 def check_env_id(env_id: str, allow_import: bool = False) -> str:
