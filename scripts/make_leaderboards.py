@@ -19,6 +19,10 @@ commands a user types:
 grid-world dataset, ``dqlrnd`` for the standard dqlrnd ones); the leaderboard build then
 rewrites only their tables (and the README summary).
 
+The output folder is marked as the committed leaderboard (``COMMITTED.md``, see
+``offbench.report.folders``): from then on offbench writes tables there only when
+``--out`` names it, as every command below does, and never trains report runs into it.
+
 ``--resume`` makes the script restartable: complete runs are kept, interrupted ones
 continue from their last checkpoint. It prints the wall time of the whole regeneration.
 """
@@ -32,6 +36,7 @@ import sys
 import time
 
 from offbench.agents import builtin_names, spec
+from offbench.report.folders import mark_committed
 
 # ---- the protocol of the committed leaderboards ------------------------------------
 ALGOS = builtin_names()  # dql, cql, iql, diql, bc: every built-in, in the specs' order
@@ -154,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     offbench = [sys.executable, "-m", "offbench.cli"]
 
     started = time.perf_counter()
+    mark_committed(args.out)  # the standard build's output is the committed leaderboard
     for dataset in datasets:
         grid = is_grid(dataset, named_grid)
         flags, sets = (grid_flags, grid_sets) if grid else (gym_flags, gym_sets)

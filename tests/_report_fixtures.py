@@ -28,20 +28,29 @@ def make_run(
     eval_every: int = 100,
     complete: bool = True,
     updates_per_s: float = 1000.0,
+    stacked_seeds: int | None = 1,
+    eval_episodes: int = 2,
+    precision: str | None = None,
 ) -> Path:
-    """One seed's run whose k-th evaluation has mean return ``returns_per_eval[k]``."""
+    """One seed's run whose k-th evaluation has mean return ``returns_per_eval[k]``.
+
+    ``updates_per_s`` is the rate of the (stacked) model it trained in, as summary.json
+    records it, beside ``stacked_seeds``; ``precision`` None writes none (a run from
+    before bf16: fp32).
+    """
     d = run_path(root, dataset_id, algo, seed)
     d.mkdir(parents=True)
     n = eval_every * len(returns_per_eval)
     lo, hi = ref if ref else (None, None)
     config = {
         "algo": algo,
-        "config": {"seed": seed, "num_updates": n, "eval_every": eval_every, "eval_episodes": 2,
-                   "gamma": 0.99},
+        "config": {"seed": seed, "num_updates": n, "eval_every": eval_every,
+                   "eval_episodes": eval_episodes, "gamma": 0.99},
         "dataset": {"id": dataset_id, "sha256": sha, "env_id": "CartPole-v1",
                     "ref_min_score": lo, "ref_max_score": hi,
                     "ref_min_source": "synthetic random", "ref_max_source": "synthetic expert"},
-        "protocol": {"eval_every": eval_every, "eval_episodes": 2, "policy": "greedy"},
+        "protocol": {"eval_every": eval_every, "eval_episodes": eval_episodes,
+                     "policy": "greedy", **({"precision": precision} if precision else {})},
         "offbench_version": "0.1.0",
         "git_commit": "c0ffee",
     }
@@ -60,8 +69,12 @@ def make_run(
             "dataset_sha256": sha, "seed": seed, "num_updates": n,
             "final_return": final,
             "final_normalized": None if ref is None else 100.0 * (final - lo) / (hi - lo),
-            "updates_per_s": updates_per_s, "wall_time_s": n / updates_per_s,
+            "updates_per_s": updates_per_s,
+            "train_time_s": n / updates_per_s, "wall_time_s": n / updates_per_s,
         }
+        if stacked_seeds is not None:  # None: a summary from before stacking was recorded
+            summary.update(stacked_seeds=stacked_seeds,
+                           seed_updates_per_s=updates_per_s * stacked_seeds)
         (d / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
     return d
 

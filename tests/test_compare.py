@@ -59,7 +59,7 @@ def test_probability_and_difference_on_synthetic_runs(runs):
 
 def test_external_module_class_algorithm(runs):
     for seed, ret in enumerate([180.0, 190.0, 200.0]):
-        make_run(runs, "mypkg.agents:NewMethod", seed, [0.0, ret])
+        make_run(runs, "mypkg.agents:NewMethod", seed, [0.0, 0.0, ret])  # diql's protocol
     doc = compare(runs, ["mypkg.agents:NewMethod", "diql"], datasets=[DS],
                   expected_sha=EXPECTED_SHA)
     p = _pair(doc)

@@ -60,7 +60,7 @@ def test_table_values_are_the_hand_computed_statistics(board):
     assert diql["iqm_ci"][0] <= diql["iqm"] <= diql["iqm_ci"][1]
     assert rows["diql"]["n_seeds"] == 5  # the seed on the other dataset version is not in
     assert rows["dql"]["final_return"]["mean"] == 60.0  # normalized = return / 2
-    assert rows["dql"]["num_updates"] == [300] and rows["dql"]["updates_per_s"] == 1000.0
+    assert rows["dql"]["num_updates"] == [300] and rows["dql"]["seed_updates_per_s"] == 1000.0
     assert rows["dql"]["configs"] == "../runs/test__synth__cart-v0/dql"
     assert doc["dataset"]["sha256"] == EXPECTED_SHA[DS]
     assert doc["protocol"]["eval_every"] == [100] and doc["protocol"]["eval_episodes"] == [2]
@@ -141,7 +141,7 @@ def test_installed_dataset_sha_is_the_reference(tmp_path):
 def test_updating_one_dataset_keeps_the_summary_whole(board):
     runs, out, _ = board
     build_leaderboards(runs, out, expected_sha=EXPECTED_SHA, curves=False)
-    make_run(runs, "cql", 0, [10.0, 20.0])
+    make_run(runs, "cql", 0, [0.0, 10.0, 20.0])  # the same 300-update protocol
     build_leaderboards(runs, out, datasets=[DS], expected_sha=EXPECTED_SHA, curves=False)
     readme = (out / "README.md").read_text()
     assert "| cql |" in readme and DS2 in readme
@@ -209,6 +209,7 @@ def test_regeneration_script_smoke_then_byte_identical_rebuild(tmp_path):
                                                 f"{base}.png", "README.md")}
     assert f"{base}-qerror.md".encode() in made["README.md"]
     assert (out / f"{base}-qerror.md").exists() and (runs / base / "dql" / "seed0").is_dir()
+    assert (out / "COMMITTED.md").exists()  # the recorded regeneration marks its output
     build_leaderboards(runs, out)
     assert {n: (out / n).read_bytes() for n in made} == made
 
@@ -240,3 +241,56 @@ def test_table_stems_keep_every_dot_and_follow_run_path(tmp_path):
         assert table_file(tmp_path, did, "md") == tmp_path / f"{dataset_folder(did)}.md"
         assert dataset_id_from_folder(dataset_folder(did)) == did
     assert table_file(tmp_path, "lab/cp-1.5m-v0", "json").name == "lab__cp-1.5m-v0.json"
+
+
+def test_curves_end_at_the_final_score_the_table_reports(tmp_path, monkeypatch):
+    """3 evaluations under a 5-point window: the line's last point is the table's mean
+    final score (a trailing average ended at half of it), and the figure says how."""
+    from offbench.report import curves
+
+    runs = tmp_path / "runs"
+    for seed, final in enumerate([140.0, 144.0, 148.0]):
+        make_run(runs, "dql", seed, [0.0, final / 2, final])
+    result = build_leaderboards(runs, tmp_path / "lb", expected_sha=EXPECTED_SHA, curves=False)
+    doc = _doc(tmp_path / "lb")
+    index = scan_runs(runs, expected_sha=EXPECTED_SHA)
+    updates, smooth, raw = curves.seed_curves(index.select(DS, "dql"), "normalized", 5)
+    assert list(updates) == [100, 200, 300]
+    assert smooth.mean(axis=0)[-1] == pytest.approx(doc["rows"][0]["final"]["mean"]) == 72.0
+    assert raw[:, -1].tolist() == [70.0, 72.0, 74.0]
+    titles = []
+    real = curves.figure_png
+    monkeypatch.setattr(curves, "figure_png",
+                        lambda fig: titles.append(fig._suptitle.get_text()) or real(fig))
+    curves.plot_dataset(index, DS, window=5)
+    title = " ".join(titles[0].split())
+    assert "centred moving average over 5 evaluations" in title
+    assert "shrinking at both ends" in title and "dots: raw mean" in title
+    md = (tmp_path / "lb" / f"{slug(DS)}.md").read_text()
+    assert "centred moving average over 5 evaluations whose window shrinks at both ends" in md
+    assert "the last point is the final score" in md and "dots: the raw" in md
+    assert result["written"]
+
+
+def test_throughput_is_seed_updates_per_s_over_the_rows_training_time(tmp_path):
+    """Seeds 0-2 in one 3-seed stack at 100 model updates/s (3 s for 300 updates), seeds
+    3-4 in a 2-seed stack at 200 (1.5 s): 1500 seed-updates in 4.5 s = 333.3, not the
+    per-model mean (140) the column used to show as updates/s."""
+    runs = tmp_path / "runs"
+    for seed in range(5):
+        rate, stack = (100.0, 3) if seed < 3 else (200.0, 2)
+        make_run(runs, "dql", seed, [1.0, 2.0, 3.0], updates_per_s=rate, stacked_seeds=stack)
+    for seed in range(2):  # summaries that do not say how many seeds trained together
+        make_run(runs, "cql", seed, [1.0, 2.0, 3.0], updates_per_s=500.0, stacked_seeds=None)
+    out = tmp_path / "lb"
+    build_leaderboards(runs, out, expected_sha=EXPECTED_SHA, curves=False)
+    rows = {r["algo"]: r for r in _doc(out)["rows"]}
+    assert rows["dql"]["seed_updates_per_s"] == pytest.approx(1500 / 4.5, abs=0.05)
+    assert rows["cql"]["seed_updates_per_s"] is None  # unknown, not a per-model figure
+    md = (out / f"{slug(DS)}.md").read_text()
+    assert "| seed-updates/s | configs |" in md and "| updates/s |" not in md
+    assert "| 333 |" in md and "| n/a | [runs]" in md
+    assert "seed-updates/s = gradient updates summed over the row's seeds, per second of " \
+           "training time" in md
+    header = (out / f"{slug(DS)}.csv").read_text().splitlines()[0].split(",")
+    assert "seed_updates_per_s" in header and "updates_per_s" not in header

@@ -107,3 +107,17 @@ def test_bootstrap_size_is_bounded(reps):
 def test_bootstrap_size_bounds_are_inclusive():
     stats.check_reps(stats.MIN_REPS)
     stats.check_reps(stats.MAX_REPS)
+
+
+def test_centred_moving_average_ends_at_the_last_evaluation():
+    # 3 evaluations, window 5: the window shrinks to the point itself at both ends
+    np.testing.assert_allclose(stats.centred_moving_average([0, 36, 72], 5), [0, 36, 72])
+    # the trailing average these curves used to draw ended at 36, half the final score
+    assert stats.moving_average([0, 36, 72], 5)[-1] == 36.0
+    # k = min(1, i, n - 1 - i): y1 = mean(1, 5, 3), y2 = mean(5, 3, 7), y3 = mean(3, 7, 9)
+    np.testing.assert_allclose(stats.centred_moving_average([1, 5, 3, 7, 9], 3),
+                               [1, 3, 5, 19 / 3, 9])
+    np.testing.assert_allclose(stats.centred_moving_average([4, 2, 9], 1), [4, 2, 9])
+    assert stats.centred_moving_average([], 3).size == 0
+    with pytest.raises(ValueError):
+        stats.centred_moving_average([1.0], 0)

@@ -10,11 +10,19 @@ from rich.table import Table
 from offbench.cli import app
 from offbench.cli._common import console, print_json
 from offbench.report import GRID_DATASET
+from offbench.train import DEFAULT_RUNS
 
 leaderboard_app = typer.Typer(
-    help="Build the leaderboards/ tables and learning curves from recorded runs.",
+    help=f"Build leaderboard tables and learning curves from recorded runs (default: "
+    f"{DEFAULT_RUNS}/ into {DEFAULT_RUNS}/leaderboard/).",
     no_args_is_help=True,
 )
+RUNS_HELP = (f"Folder of run directories, as `offbench eval` writes them (default "
+             f"{DEFAULT_RUNS}/; the committed leaderboards/runs is read, never trained into).")
+OUT_HELP = ("Folder for the tables and figures (default: <runs>/leaderboard). The committed "
+            "leaderboards/ is written only when named here.")
+MIXED_HELP = ("Allow runs of different protocols (updates, evaluation cadence and episodes, "
+              "precision, data) side by side; the output says which differ.")
 app.add_typer(leaderboard_app, name="leaderboard")
 
 
@@ -50,33 +58,43 @@ def _pm(mean: float | None, std: float | None, nd: int = 2) -> str:
 
 @leaderboard_app.command("build")
 def build_cmd(
-    runs: Annotated[str, typer.Option("--runs", help="Folder of run directories "
-                                      "(as written by `offbench eval --out`).")] = "leaderboards/runs",
-    out: Annotated[str, typer.Option("--out", help="Folder for the tables and figures.")] = "leaderboards",
+    runs: Annotated[str, typer.Option("--runs", help=RUNS_HELP)] = DEFAULT_RUNS,
+    out: Annotated[str | None, typer.Option("--out", help=OUT_HELP)] = None,
     dataset: Annotated[list[str] | None, typer.Option(
         "--dataset", help="Rebuild only this dataset's files (repeatable); the README "
         "summary is always rebuilt.")] = None,
-    window: Annotated[int, typer.Option("--window", help="Moving-average window over "
-                                        "evaluations for the curves.")] = 5,
+    window: Annotated[int, typer.Option("--window", help="Evaluations in the curves' centred "
+                                        "moving average (it shrinks at both ends, so a "
+                                        "curve ends at the final evaluation).")] = 5,
     reps: Annotated[int, typer.Option("--reps", help="Bootstrap resamples for CIs "
                                       "(100 to 100000).")] = 2000,
     no_curves: Annotated[bool, typer.Option("--no-curves", help="Skip the PNG figures.")] = False,
+    allow_mixed: Annotated[bool, typer.Option("--allow-mixed", help=MIXED_HELP)] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
 ) -> None:
-    """Rebuild per-dataset tables (.md/.csv/.json), curves (.png) and README.md from runs.
+    """Rebuild per-dataset tables (.md/.csv/.json), curves (.png) and README.md.
 
-    Incomplete runs and runs on another version of a dataset (sha256 differs from the
-    catalog) are left out and listed. Example: offbench leaderboard build --runs runs/
+    Incomplete runs and runs on another version of a dataset (sha256
+    differs from the catalog) are left out and listed. A dataset whose
+    runs differ in protocol is refused unless --allow-mixed.
+
+    Examples: `offbench leaderboard build` (runs/ into runs/leaderboard/);
+    `offbench leaderboard build --runs leaderboards/runs --out my-board`
+    (the committed runs, your tables elsewhere).
     """
     from offbench.report.leaderboard import build_leaderboards
 
     result = build_leaderboards(runs, out, datasets=dataset, window=window, reps=reps,
-                                curves=not no_curves)
+                                curves=not no_curves, allow_mixed=allow_mixed)
     if json_out:
         print_json(result)
         return
     console.print(f"built {len(result['datasets'])} leaderboard(s) from {result['included']} "
-                  f"run(s) into {out}/ ({len(result['written'])} files)")
+                  f"run(s) into {result['out']}/ ({len(result['written'])} files)",
+                  highlight=False)
+    for did, how in result["mixed_protocols"].items():
+        console.print(f"[yellow]mixed protocols[/] on {did} (--allow-mixed): {how}",
+                      highlight=False)
     for e in result["excluded"]:
         console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
 
@@ -87,23 +105,32 @@ def compare_cmd(
                                        "diql,iql or mypkg.mod:MyAgent,diql (every pair, in this order).")],
     dataset: Annotated[list[str] | None, typer.Option(
         "--dataset", help="Dataset id (repeatable; default: every dataset with runs).")] = None,
-    runs: Annotated[str, typer.Option("--runs", help="Folder of run directories.")] = "leaderboards/runs",
+    runs: Annotated[str, typer.Option("--runs", help=RUNS_HELP)] = DEFAULT_RUNS,
     run_missing: Annotated[bool, typer.Option(
-        "--run-missing", help="Train missing algorithm x dataset x seed runs first.")] = False,
+        "--run-missing", help="Train missing algorithm x dataset x seed runs first, with the "
+        "protocol of the runs they are compared with.")] = False,
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds for --run-missing: 0-4, 0,2,5.")] = "0-4",
     steps: Annotated[int | None, typer.Option("--steps", help="Updates per run for "
-                                              "--run-missing (num_updates).")] = None,
-    eval_every: Annotated[int | None, typer.Option("--eval-every", help="For --run-missing.")] = None,
-    eval_episodes: Annotated[int | None, typer.Option("--eval-episodes",
-                                                      help="For --run-missing.")] = None,
+                                              "--run-missing (default: the compared runs', "
+                                              "else 5000).")] = None,
+    eval_every: Annotated[int | None, typer.Option(
+        "--eval-every", help="For --run-missing (default: the compared runs').")] = None,
+    eval_episodes: Annotated[int | None, typer.Option(
+        "--eval-episodes", help="For --run-missing (default: the compared runs').")] = None,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Agent option key=value for --run-missing (repeatable).")] = None,
+    allow_mixed: Annotated[bool, typer.Option("--allow-mixed", help=MIXED_HELP)] = False,
     markdown: Annotated[bool, typer.Option("--markdown", help="Print Markdown tables.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the comparison as JSON.")] = False,
 ) -> None:
     """Side-by-side final scores with IQM CIs, P(A beats B) and the CI of the difference.
 
-    Example: offbench compare --algos diql,iql,dql --dataset offbench/cartpole/dqlrnd-v0
+    Runs of different protocols on one dataset are refused unless
+    --allow-mixed.
+
+    Example: `offbench compare --algos diql,iql,dql --dataset
+    offbench/cartpole/dqlrnd-v0` (your runs in runs/); add
+    `--runs leaderboards/runs` to compare the committed runs.
     """
     from offbench.report.compare import compare, render_markdown
     from offbench.report.compare import run_missing as train_missing
@@ -113,8 +140,9 @@ def compare_cmd(
         from offbench.train import parse_seeds
 
         train_missing(runs, names, dataset or [], parse_seeds(seeds),
-                      _overrides(set_, steps, eval_every, eval_episodes), quiet=json_out)
-    doc = compare(runs, names, dataset)
+                      _overrides(set_, steps, eval_every, eval_episodes), quiet=json_out,
+                      allow_mixed=allow_mixed)
+    doc = compare(runs, names, dataset, allow_mixed=allow_mixed)
     if json_out:
         print_json(doc)
         return
@@ -148,6 +176,9 @@ def _print_compare(doc: dict) -> None:
             console.print(pairs)
         for e in d["excluded"]:
             console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+        if d.get("mixed_protocols"):
+            console.print(f"[yellow]mixed protocols[/] (--allow-mixed): {d['mixed_protocols']}",
+                          highlight=False)
     for p in doc["overall"]:
         console.print(f"across {p['datasets']} dataset(s): P({p['a']} > {p['b']}) = "
                       f"{p['p_a_beats_b']:.2f}")
@@ -163,14 +194,18 @@ def qerror_cmd(
         "iql, diql).")] = None,
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds: 0-4, 0,2,5.")] = "0-4",
     dataset: Annotated[str, typer.Option("--dataset", help="A grid-world dataset id.")] = GRID_DATASET,
-    runs: Annotated[str, typer.Option("--runs", help="Folder of run directories (existing "
-                                      "complete runs are reused).")] = "leaderboards/runs",
-    out: Annotated[str, typer.Option("--out", help="Folder for <dataset stem>-qerror.* and the maps.")] = "leaderboards",
-    steps: Annotated[int | None, typer.Option("--steps", help="Updates per run.")] = None,
-    eval_every: Annotated[int | None, typer.Option("--eval-every",
-                                                   help="Evaluate every K updates.")] = None,
-    eval_episodes: Annotated[int | None, typer.Option("--eval-episodes",
-                                                      help="Greedy episodes per evaluation.")] = None,
+    runs: Annotated[str, typer.Option("--runs", help=RUNS_HELP + " Missing runs are "
+                                      "trained into it; complete ones are reused.")] = DEFAULT_RUNS,
+    out: Annotated[str | None, typer.Option("--out", help="Folder for <dataset stem>-qerror.* "
+                                            "and the maps (default: <runs>/leaderboard; the "
+                                            "committed leaderboards/ only when named).")] = None,
+    steps: Annotated[int | None, typer.Option("--steps", help="Updates per run (default: the "
+                                              "existing runs', else 5000).")] = None,
+    eval_every: Annotated[int | None, typer.Option(
+        "--eval-every", help="Evaluate every K updates (default: the existing runs').")] = None,
+    eval_episodes: Annotated[int | None, typer.Option(
+        "--eval-episodes", help="Greedy episodes per evaluation (default: the existing "
+        "runs').")] = None,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Agent option key=value (repeatable; applied to the algorithms that "
         "have it).")] = None,
@@ -179,13 +214,19 @@ def qerror_cmd(
                                           "maps.")] = False,
     no_train: Annotated[bool, typer.Option("--no-train", help="Score existing complete runs "
                                            "only; a missing run is an error.")] = False,
+    allow_mixed: Annotated[bool, typer.Option("--allow-mixed", help=MIXED_HELP)] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
 ) -> None:
     """Grid world: Q error against exact Q* and Q_bc per algorithm, in- and out-of-dataset
     (the paper's Table 1, beside its own numbers), with coverage and policy maps.
 
-    Example: offbench qerror --algo dql,cql,iql,diql --seeds 0-4 --dataset
-    offbench/gridworld/partial-v1
+    Runs it lacks are trained into --runs (default runs/) with the
+    protocol of the runs already there; a --steps or --eval-every that
+    differs from them is refused, not answered with the old runs.
+
+    Example: `offbench qerror --algo dql,cql,iql,diql --seeds 0-4
+    --dataset offbench/gridworld/partial-v1` (trains into runs/, tables
+    into runs/leaderboard/).
     """
     from offbench.report.qerror import DEFAULT_ALGOS, qerror_basename, run_qerror
     from offbench.train import parse_seeds
@@ -194,13 +235,13 @@ def qerror_cmd(
     doc = run_qerror(names, parse_seeds(seeds), dataset_id=dataset, runs_dir=runs, out=out,
                      overrides=_overrides(set_, steps, eval_every, eval_episodes),
                      figure=not no_figure, maps=not no_maps, train=not no_train,
-                     quiet=json_out)
+                     quiet=json_out, allow_mixed=allow_mixed)
     if json_out:
         print_json(doc)
         return
     _print_qerror(doc)
     base = qerror_basename(doc["dataset"]["id"])
-    console.print(f"written to {out}/{base}.md, .csv, .json" + ("" if no_figure else ", .png")
+    console.print(f"written to {doc['out']}/{base}.md, .csv, .json" + ("" if no_figure else ", .png")
                   + ("" if no_maps else " and the coverage and policy maps"), highlight=False)
 
 

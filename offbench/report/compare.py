@@ -6,6 +6,11 @@ pair (A, B), in the order given: P(A > B) = Mann-Whitney U / (n_A n_B) over seed
 reference scores, P(A > B) is averaged over the datasets both were run on (rliable's
 "average probability of improvement"). An external method is named as
 ``package.module:Class``, exactly as it was passed to ``offbench eval``.
+
+Like for like (:mod:`offbench.report.protocols`): on each dataset the compared runs must
+share one protocol (updates, evaluation cadence and episodes, precision, data), else the
+comparison is refused unless ``allow_mixed``; ``run_missing`` trains with the protocol of
+the runs it will be compared with, and never into a committed runs folder.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 
 from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 from offbench.report import stats
+from offbench.report.protocols import check_like_for_like, existing_runs, planned_protocol
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
 
 
@@ -83,14 +89,15 @@ def _pairs(groups: dict[str, list[Run]], algos: list[str], kind: str, reps: int,
 
 
 def _dataset_section(index: RunIndex, did: str, algos: list[str], reps: int,
-                     seed: int) -> dict[str, Any]:
+                     seed: int, allow_mixed: bool) -> dict[str, Any]:
     groups = {a: select(index, did, a) for a in algos}
     present = [r for rs in groups.values() for r in rs]
+    mixed = check_like_for_like(present, did, allow_mixed, "compare")
     kind = "normalized" if present and all(
         r.final_normalized is not None for r in present) else "return"
     folders = {algo_folder(a) for a in algos}
     return {
-        "dataset_id": did, "score": kind,
+        "dataset_id": did, "score": kind, "mixed_protocols": mixed,
         "rows": [_row(a, rs, kind, reps, seed) for a, rs in groups.items()],
         "pairs": _pairs(groups, algos, kind, reps, seed),
         "excluded": [e.as_dict() for e in index.excluded_for(did)
@@ -107,6 +114,7 @@ def compare(
     reps: int = stats.DEFAULT_REPS,
     seed: int = stats.DEFAULT_SEED,
     lookup: bool = True,
+    allow_mixed: bool = False,
 ) -> dict[str, Any]:
     """The comparison as a JSON-able dict (see the module docstring)."""
     if len(algos) < 2:
@@ -114,7 +122,7 @@ def compare(
     stats.check_reps(reps)
     index = scan_runs(runs_dir, expected_sha=expected_sha, lookup=lookup)
     missing = [a for a in algos if not any(select(index, d, a) for d in index.datasets())]
-    per_dataset = [_dataset_section(index, did, algos, reps, seed)
+    per_dataset = [_dataset_section(index, did, algos, reps, seed, allow_mixed)
                    for did in _datasets(index, runs_dir, algos, datasets)]
     overall = []
     for a, b in combinations(algos, 2):
@@ -135,18 +143,31 @@ def run_missing(
     seeds: list[int],
     overrides: dict[str, Any],
     quiet: bool = True,
+    allow_mixed: bool = False,
 ) -> None:
-    """Train the algorithm x dataset x seed runs not yet under ``runs_dir`` (reusing the rest)."""
+    """Train the algorithm x dataset x seed runs not yet under ``runs_dir`` (reusing the rest),
+    with the protocol of the runs already there for these algorithms on that dataset
+    (flags in ``overrides`` on top: one that would differ from them is refused)."""
     from offbench.data import catalog_entries, load_dataset
+    from offbench.report.folders import check_can_train
     from offbench.train import ensure_runs, options_for
+    from offbench.train.ensure import missing_seeds
 
     if not datasets:
         raise InvalidInputError("--run-missing needs at least one --dataset to train on")
     per_algo = options_for(algos, overrides)
-    for did in datasets:
+    plans = []
+    for did in datasets:  # every check first: nothing trains if one dataset is refused
         dataset = load_dataset(did, download=did in catalog_entries())
+        todo = [f"{a} seed {s}" for a in algos for s in missing_seeds(a, did, seeds, runs_dir)]
+        check_can_train(runs_dir, todo, "compare --run-missing")
+        protocol = planned_protocol(existing_runs(runs_dir, dataset, algos), overrides, did,
+                                    allow_mixed, "compare --run-missing")
+        plans.append((dataset, protocol))
+    for dataset, protocol in plans:
         for algo in algos:
-            ensure_runs(algo, dataset, seeds, runs_dir, per_algo[algo], quiet)
+            ensure_runs(algo, dataset, seeds, runs_dir, per_algo[algo], quiet,
+                        protocol=protocol, allow_mixed=allow_mixed)
 
 
 def render_markdown(doc: dict[str, Any]) -> str:
@@ -173,6 +194,8 @@ def render_markdown(doc: dict[str, Any]) -> str:
                              f"{f(p['diff_mean'])} [{f(p['diff_ci'][0])}, {f(p['diff_ci'][1])}] |")
         for e in d["excluded"]:
             lines.append(f"- excluded `{e['path']}`: {e['reason']}")
+        if d.get("mixed_protocols"):
+            lines.append(f"- MIXED PROTOCOLS (--allow-mixed): {d['mixed_protocols']}")
         lines.append("")
     if doc["overall"]:
         lines += ["## across datasets (mean P(A > B) over datasets with reference scores)", "",

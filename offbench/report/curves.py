@@ -1,9 +1,14 @@
 """Learning-curve figures (the paper's Figures 9-11), drawn headless with matplotlib's Agg.
 
-Per algorithm: each seed's evaluation returns are smoothed by a trailing moving average
-over evaluations (``stats.moving_average``), then averaged over seeds; the shaded band is
-a 95% bootstrap CI of that mean over seeds at every evaluation point. Seeds are aligned
-on the updates all of them evaluated at.
+Per algorithm: each seed's evaluation returns are smoothed by a centred moving average
+over evaluations whose window shrinks at both ends (``stats.centred_moving_average``), then
+averaged over seeds; the shaded band is a 95% bootstrap CI of that mean over seeds at every
+evaluation point. The shrinking ends make the line start and end at the evaluations
+themselves, so its last point is the mean final score the table reports (a trailing window
+would end at the average of the last few evaluations: over 3 evaluations of a rising
+curve, about half the final score). The raw mean over seeds is drawn as dots under the
+line, and the figure's title says both. Seeds are aligned on the updates all of them
+evaluated at.
 """
 
 from __future__ import annotations
@@ -28,14 +33,19 @@ COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e3
 PNG_METADATA = {"Software": None}
 
 
-def seed_curves(runs: list[Run], key: str, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """(updates, smoothed values (seeds, points)) on the updates every seed evaluated at."""
+def seed_curves(runs: list[Run], key: str, window: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(updates, smoothed values (seeds, points), raw values (seeds, points)) on the
+    updates every seed evaluated at."""
     common = sorted(set.intersection(*({e["update"] for e in r.evals} for r in runs)))
-    rows = []
+    raw = []
     for r in runs:
         by_update = {e["update"]: e.get(key) for e in r.evals}
-        rows.append(stats.moving_average([by_update[u] for u in common], window))
-    return np.asarray(common, dtype=np.int64), np.asarray(rows, dtype=np.float64)
+        raw.append([by_update[u] for u in common])
+    raw_arr = np.asarray(raw, dtype=np.float64).reshape(len(runs), len(common))
+    smooth = np.asarray([stats.centred_moving_average(row, window) for row in raw_arr],
+                        dtype=np.float64).reshape(raw_arr.shape)
+    return np.asarray(common, dtype=np.int64), smooth, raw_arr
 
 
 def mean_band(values: np.ndarray, reps: int, seed: int) -> tuple[np.ndarray, ...]:
@@ -62,19 +72,23 @@ def plot_dataset(index: RunIndex, dataset_id: str, window: int = 5, reps: int = 
     for ax, (key, label) in zip(axes[0], panels, strict=True):
         for i, algo in enumerate(algos):
             rs = runs[algo]
-            updates, values = seed_curves(rs, key, window)
+            updates, values, raw = seed_curves(rs, key, window)
             if updates.size == 0:
                 continue
             mid, lo, hi = mean_band(values, reps, seed)
             color = COLORS[i % len(COLORS)]
+            ax.scatter(updates, raw.mean(axis=0), color=color, s=10, alpha=0.55, lw=0)
             ax.plot(updates, mid, color=color, lw=1.8, label=f"{display_label(algo)} (n={len(rs)})")
             ax.fill_between(updates, lo, hi, color=color, alpha=0.2, lw=0)
         ax.set_xlabel("gradient updates")
-        ax.set_ylabel(f"{label} (moving avg, window {window})")
+        ax.set_ylabel(f"{label} (centred moving avg, {window} evals)")
         ax.grid(alpha=0.3)
         if algos:
             ax.legend(loc="best", fontsize=8)
-    fig.suptitle(f"{dataset_id}: mean over seeds, shaded 95% bootstrap CI")
+    fig.suptitle(f"{dataset_id}: mean over seeds, shaded 95% bootstrap CI\n"
+                 f"line: centred moving average over {window} evaluations, the window "
+                 "shrinking at both ends\n(the last point is the final evaluation); "
+                 "dots: raw mean over seeds", fontsize=9)
     fig.tight_layout()
     return figure_png(fig)
 

@@ -32,13 +32,14 @@ from filelock import FileLock
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write, make_dirs, temp_name
 from offbench.report import stats
+from offbench.report.folders import REGENERATE, tables_folder
+from offbench.report.protocols import check_like_for_like
 from offbench.report.runs_index import Run, RunIndex, dataset_folder, scan_runs
 
 KIND = "offbench-leaderboard/1"
 README = "README.md"
 LOCK = ".lock"
 DEFAULT_WINDOW = 5
-REGENERATE = "python scripts/make_leaderboards.py"
 # Grid-world files beside a dataset's table, written by `offbench qerror` (report.qerror).
 QERROR_SUFFIX = "-qerror"
 COVERAGE_SUFFIX = "-coverage.png"
@@ -48,6 +49,17 @@ STATS_NOTE = (
     "seeds. IQM: mean of the middle 50% of seeds (fractional weights at the quartiles). "
     "95% CI: percentile bootstrap, {reps} resamples of seeds, RNG seed {seed}. "
     "Best = best evaluation of each seed (secondary, optimistic)."
+)
+THROUGHPUT_NOTE = (
+    "seed-updates/s = gradient updates summed over the row's seeds, per second of "
+    "training time (evaluation and pre-training excluded; worker processes that ran side "
+    "by side each count their own seconds), from each run's summary.json"
+)
+CURVES_NOTE = (
+    "Curves: per seed, a centred moving average over {window} evaluations whose window "
+    "shrinks at both ends (so the first and last points are those evaluations themselves "
+    "and the last point is the final score), then the mean over seeds with a shaded 95% "
+    "bootstrap CI; dots: the raw (unsmoothed) mean over seeds at each evaluation."
 )
 
 
@@ -127,7 +139,6 @@ def algo_row(algo: str, runs: list[Run], kind: str, out: Path, reps: int,
     lo, hi = stats.stratified_bootstrap_ci(finals, stats.iqm, reps=reps, seed=seed)
     rm, rs = stats.mean_std(raw)
     bm, bs = stats.mean_std(bests) if bests else (None, None)
-    ups = [r.updates_per_s for r in runs if r.updates_per_s is not None]
     wall = [r.wall_time_s for r in runs if r.wall_time_s is not None]
     group = runs[0].path.parent
     return {
@@ -139,16 +150,29 @@ def algo_row(algo: str, runs: list[Run], kind: str, out: Path, reps: int,
                   "iqm_ci": [_r(lo), _r(hi)], "per_seed": [_r(v) for v in finals]},
         "final_return": {"mean": _r(rm), "std": _r(rs), "per_seed": [_r(v) for v in raw]},
         "best": {"mean": _r(bm), "std": _r(bs)},
-        "updates_per_s": _r(float(np.mean(ups)), 1) if ups else None,
+        "seed_updates_per_s": _r(seed_updates_per_s(runs), 1),
         "wall_time_s": _r(float(np.mean(wall)), 1) if wall else None,
         "configs": Path(os.path.relpath(group, out)).as_posix(),
         "algo_class": _unique(r.config.get("algo_class") for r in runs),
     }
 
 
+def seed_updates_per_s(runs: list[Run]) -> float | None:
+    """Seed-updates/s of a row (``THROUGHPUT_NOTE``): all its updates over all the training
+    seconds spent on them. A run of a k-seed stack trained for t seconds at k n / t
+    seed-updates/s stands for t / k of them, so a stack's time counts once."""
+    rates = [r.seed_updates_per_s for r in runs]
+    if not runs or any(v is None for v in rates):
+        return None
+    seconds = sum(r.num_updates / v for r, v in zip(runs, rates, strict=True))
+    return sum(r.num_updates for r in runs) / seconds
+
+
 def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.DEFAULT_REPS,
-                seed: int = stats.DEFAULT_SEED) -> dict[str, Any]:
-    """Everything one dataset's table says, as a JSON-able dict."""
+                seed: int = stats.DEFAULT_SEED, mixed: str | None = None,
+                window: int = DEFAULT_WINDOW) -> dict[str, Any]:
+    """Everything one dataset's table says, as a JSON-able dict (``mixed``: what
+    ``--allow-mixed`` let through, said in the header)."""
     runs = [r for r in index.runs if r.dataset_id == dataset_id]
     kind = score_kind(runs)
     rows = [algo_row(a, index.select(dataset_id, a), kind, out, reps, seed)
@@ -172,6 +196,9 @@ def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.D
         "offbench_versions": _unique(r.config.get("offbench_version") for r in runs),
         "git_commits": _unique(r.config.get("git_commit") for r in runs),
         "statistics": STATS_NOTE.format(reps=reps, seed=seed),
+        "throughput": THROUGHPUT_NOTE,
+        "curves": CURVES_NOTE.format(window=window),
+        "mixed_protocols": mixed,
         "rows": rows,
         "excluded": [e.as_dict() for e in index.excluded_for(dataset_id)],
     }
@@ -241,12 +268,15 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
         f"- offbench version: {_listing(doc['offbench_versions'])}; "
         f"commit: {_listing(doc['git_commits'])}",
         f"- statistics: {doc['statistics']}",
+        f"- throughput: {doc['throughput']}",
+        *([f"- MIXED PROTOCOLS (built with --allow-mixed, not like for like): "
+           f"{doc['mixed_protocols']}"] if doc.get("mixed_protocols") else []),
         *grid_lines(doc, out),
         "",
         f"Scores are the final {unit}.",
         "",
         "| algorithm | final (mean ± std) | IQM [95% CI] | seeds | updates | final return "
-        + ("| reaches goal " if grid else "") + "| best (secondary) | updates/s | configs |",
+        + ("| reaches goal " if grid else "") + "| best (secondary) | seed-updates/s | configs |",
         "| --- | --- | --- | --- | --- | --- |" + (" --- |" if grid else "")
         + " --- | --- | --- |",
     ]
@@ -258,11 +288,12 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
             f"| {_fmt(f['iqm'])} [{_fmt(f['iqm_ci'][0])}, {_fmt(f['iqm_ci'][1])}] "
             f"| {row['n_seeds']} | {_listing(row['num_updates'])} "
             f"| {_fmt(raw['mean'])} ± {_fmt(raw['std'])} {reach}| {_fmt(best['mean'])} "
-            f"| {_fmt(row['updates_per_s'], 0)} | [runs]({row['configs']}/) |"
+            f"| {_fmt(row['seed_updates_per_s'], 0)} | [runs]({row['configs']}/) |"
         )
     if not doc["rows"]:
         lines.append("| (no complete runs) | | | | | | | | |")
-    lines += ["", f"![learning curves]({table_file(Path(), ds['dataset_id'], 'png')})", ""]
+    lines += ["", f"![learning curves]({table_file(Path(), ds['dataset_id'], 'png')})", "",
+              doc["curves"], ""]
     lines += excluded_section(doc["excluded"])
     return "\n".join(lines) + "\n"
 
@@ -278,7 +309,7 @@ def excluded_section(excluded: list[dict[str, Any]]) -> list[str]:
 CSV_COLUMNS = [
     "dataset_id", "dataset_sha256", "score", "algo", "n_seeds", "seeds", "num_updates",
     "final_mean", "final_std", "final_iqm", "final_iqm_ci_low", "final_iqm_ci_high",
-    "final_return_mean", "final_return_std", "best_mean", "best_std", "updates_per_s",
+    "final_return_mean", "final_return_std", "best_mean", "best_std", "seed_updates_per_s",
     "wall_time_s", "configs",
 ]
 
@@ -296,7 +327,7 @@ def render_csv(doc: dict[str, Any]) -> str:
             " ".join(map(str, row["num_updates"])), f["mean"], f["std"], f["iqm"],
             f["iqm_ci"][0], f["iqm_ci"][1], row["final_return"]["mean"],
             row["final_return"]["std"], row["best"]["mean"], row["best"]["std"],
-            row["updates_per_s"], row["wall_time_s"], row["configs"],
+            row["seed_updates_per_s"], row["wall_time_s"], row["configs"],
         ]
         writer.writerow(["" if c is None else c for c in cells])
     return buf.getvalue()
@@ -348,7 +379,8 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
         "resampling seeds within each dataset.",
         "",
         f"Regenerate everything (runs, Q-error table, these files): `{REGENERATE}` (the "
-        "protocol is the constants at its top); only the tables: `offbench leaderboard build`.",
+        "protocol is the constants at its top); only the tables: `offbench leaderboard build "
+        "--runs <its runs folder> --out <this folder>`.",
         "",
     ]
     header = ["algorithm"] + [
@@ -395,11 +427,11 @@ MAX_WINDOW = 10_000  # evaluations; a curve longer than this is not a leaderboar
 
 
 def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: int, reps: int,
-                  seed: int) -> list[str]:
+                  seed: int, mixed: str | None = None) -> list[str]:
     """One dataset's .json/.csv/.md (and .png) files; returns their names."""
     from offbench.report import curves as curve_mod
 
-    doc = dataset_doc(index, did, out, reps, seed)
+    doc = dataset_doc(index, did, out, reps, seed, mixed=mixed, window=window)
     files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc, out)}
     if curves:
         files["png"] = curve_mod.plot_dataset(index, did, window=window, reps=min(reps, 1000),
@@ -409,9 +441,21 @@ def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: in
     return [table_file(out, did, ext).name for ext in files]
 
 
+def check_protocols(index: RunIndex, todo: list[str], allow_mixed: bool) -> dict[str, str]:
+    """Per dataset, the runs must share one protocol (precision included): refused in one
+    line before anything is written, unless ``allow_mixed`` (then: what was mixed)."""
+    found = {}
+    for did in todo:
+        runs = [r for r in index.runs if r.dataset_id == did]
+        mixed = check_like_for_like(runs, did, allow_mixed, "leaderboard build")
+        if mixed:
+            found[did] = mixed
+    return found
+
+
 def build_leaderboards(
     runs: str | Path,
-    out: str | Path,
+    out: str | Path | None = None,
     *,
     datasets: list[str] | None = None,
     expected_sha: dict[str, str] | None = None,
@@ -420,27 +464,32 @@ def build_leaderboards(
     seed: int = stats.DEFAULT_SEED,
     curves: bool = True,
     lookup: bool = True,
+    allow_mixed: bool = False,
 ) -> dict[str, Any]:
     """Rebuild the leaderboard files of ``datasets`` (default: every dataset with runs).
 
-    The README is rebuilt from every per-dataset JSON in ``out``, so updating one
-    dataset (as ``eval`` does after a run) keeps the summary whole. Returns what was
-    written and which runs were excluded. Bad arguments and an unwritable ``out`` fail
-    before any run is read.
+    ``out`` defaults to ``<runs>/leaderboard`` (never into a committed leaderboard: see
+    :mod:`offbench.report.folders`). The README is rebuilt from every per-dataset JSON in
+    ``out``, so updating one dataset (as ``eval`` does after a run) keeps the summary
+    whole. A dataset whose runs differ in protocol is refused unless ``allow_mixed``.
+    Returns what was written and which runs were excluded. Bad arguments, a missing runs
+    folder, mixed protocols and an unwritable ``out`` fail before anything is written.
     """
-    runs, out = Path(runs), Path(out)
+    runs, out = Path(runs), tables_folder(runs, out)
     if not 1 <= window <= MAX_WINDOW:
         raise InvalidInputError(
             f"--window must be a number of evaluations from 1 to {MAX_WINDOW}, got {window}")
     stats.check_reps(reps)
-    check_writable(out)
     index = scan_runs(runs, expected_sha=expected_sha, lookup=lookup)
     todo = sorted(datasets) if datasets is not None else index.datasets()
+    mixed = check_protocols(index, todo, allow_mixed)
+    check_writable(out)  # after the runs folder is known to exist: out may lie inside it
     written: list[str] = []
     with locked(out):
         for did in todo:
             if did in index.datasets_info:
-                written += write_dataset(index, did, out, curves, window, reps, seed)
+                written += write_dataset(index, did, out, curves, window, reps, seed,
+                                         mixed.get(did))
         extra = []
         # Every Q-error table (the committed gridworld-qerror.md matches the pattern too).
         tables = sorted(p.name for p in out.glob(f"*{QERROR_SUFFIX}.md"))
@@ -453,5 +502,5 @@ def build_leaderboards(
         "runs": str(runs), "out": str(out), "written": written,
         "included": len(index.runs),
         "excluded": [e.as_dict() for e in index.excluded if e.dataset_id in todo],
-        "datasets": todo,
+        "datasets": todo, "mixed_protocols": mixed,
     }

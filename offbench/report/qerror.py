@@ -13,8 +13,12 @@ means over their own pairs. Q* is the env's exact optimum; Q_bc the batch-constr
 point in-sample learners approach; both at the agent's gamma. Agents are trained by the
 library's ``run_seeds`` (the same run directories as ``offbench eval``); an existing
 complete run is reused, not retrained (``train=False``: never trained, a missing run is an
-error). Only algorithms whose spec says ``has_q_values`` can be scored (BC's outputs are
-policy logits).
+error). Runs are like for like (:mod:`offbench.report.protocols`): missing runs train with
+the protocol of the runs already there, and a flag asking for another (``--steps 3000``
+beside 1000-update runs) is refused, never silently answered with the old runs. Runs go
+to ``offbench.train.DEFAULT_RUNS`` and tables to ``<runs>/leaderboard`` by default; a
+committed runs folder is read, never trained into. Only algorithms whose spec says
+``has_q_values`` can be scored (BC's outputs are policy logits).
 """
 
 from __future__ import annotations
@@ -28,7 +32,10 @@ from offbench.agents import builtin_names, spec
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write
 from offbench.report import GRID_DATASET, stats
+from offbench.report.folders import MARKER, check_can_train, committed_root, tables_folder
 from offbench.report.leaderboard import QERROR_SUFFIX, check_writable, dump_json, locked, slug
+from offbench.report.protocols import existing_runs, planned_protocol
+from offbench.train import DEFAULT_RUNS
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
@@ -245,13 +252,40 @@ def _existing_runs(algo: str, dataset, seeds: list[int], runs_dir: Path) -> list
     return paths
 
 
+def plan_runs(algos: list[str], dataset, seeds: list[int], runs_dir: Path,
+              overrides: dict[str, Any], train: bool, allow_mixed: bool):
+    """The protocol missing runs train with; every refusal (mixed or clashing protocols,
+    training into a committed folder, committed runs without checkpoints) before any
+    training starts."""
+    from offbench.train.ensure import missing_seeds
+    from offbench.train.runs import CHECKPOINT, run_path
+
+    protocol = planned_protocol(existing_runs(runs_dir, dataset, algos, seeds), overrides,
+                                dataset.id, allow_mixed, "qerror")
+    root = committed_root(runs_dir)
+    if not train or root is None:
+        return protocol
+    todo = {a: missing_seeds(a, dataset.id, seeds, runs_dir) for a in algos}
+    check_can_train(runs_dir, [f"{a} seed {s}" for a in algos for s in todo[a]], "qerror")
+    for algo in algos:
+        for seed in seeds:
+            if not (run_path(runs_dir, dataset.id, algo, seed) / CHECKPOINT).exists():
+                raise InvalidInputError(
+                    f"qerror cannot score {algo} seed {seed} in {runs_dir}: committed runs "
+                    f"(below {root}, which holds {MARKER}) keep no {CHECKPOINT}; drop --runs "
+                    "to train your own into runs/ (the default)"
+                )
+    return protocol
+
+
 def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path, options: dict[str, Any],
-               train: bool, quiet: bool, refs_at) -> tuple[list[dict[str, Any]], list[Path]]:
+               train: bool, quiet: bool, refs_at, protocol=None, allow_mixed: bool = False
+               ) -> tuple[list[dict[str, Any]], list[Path]]:
     from offbench.train import ensure_runs
 
     if train:
         paths = ensure_runs(algo, dataset, seeds, runs_dir, options, quiet,
-                            need_checkpoint=True)
+                            need_checkpoint=True, protocol=protocol, allow_mixed=allow_mixed)
     else:
         paths = _existing_runs(algo, dataset, seeds, runs_dir)
     return [run_errors(p, dataset, refs_at) for p in paths], paths
@@ -262,20 +296,22 @@ def run_qerror(
     seeds: list[int],
     *,
     dataset_id: str = GRID_DATASET,
-    runs_dir: str | Path = "leaderboards/runs",
-    out: str | Path = "leaderboards",
+    runs_dir: str | Path = DEFAULT_RUNS,
+    out: str | Path | None = None,
     overrides: dict[str, Any] | None = None,
     figure: bool = True,
     maps: bool = True,
     train: bool = True,
     quiet: bool = True,
+    allow_mixed: bool = False,
 ) -> dict[str, Any]:
     """Train (or reuse) each algorithm x seed on a grid-world dataset and write Table 1.
 
     Writes ``<out>/<stem>-qerror.{md,csv,json}``, ``.png`` (heat maps of the mean Q - Q*
     per cell and action) and, with ``maps``, ``<stem>-coverage.png`` and
-    ``<stem>-policy.png``; returns the JSON document. Bad arguments, a non-grid dataset and
-    an unwritable ``out`` fail before any training.
+    ``<stem>-policy.png``; returns the JSON document. ``out`` defaults to
+    ``<runs_dir>/leaderboard``. Bad arguments, a non-grid dataset, an unwritable ``out``
+    and runs that are not like for like fail before any training.
     """
     from offbench.data import catalog_entries, load_dataset
     from offbench.train import options_for
@@ -283,7 +319,7 @@ def run_qerror(
     if not algos or not seeds:
         raise InvalidInputError("qerror needs at least one --algo and one seed")
     check_q_learners(algos)
-    runs_dir, out = Path(runs_dir), check_writable(Path(out))
+    runs_dir, out = Path(runs_dir), check_writable(tables_folder(runs_dir, out))
     per_algo = options_for(algos, dict(overrides or {}))
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
     cache: dict[float, dict[str, Any]] = {}
@@ -294,10 +330,12 @@ def run_qerror(
         return cache[gamma]
 
     refs = refs_at(0.99)  # fails early on a non-grid dataset
+    protocol = plan_runs(algos, dataset, seeds, runs_dir, dict(overrides or {}), train,
+                         allow_mixed)
     rows, diffs, policies, gammas = [], {}, {}, set()
     for algo in algos:
         results, paths = score_algo(algo, dataset, seeds, runs_dir, per_algo[algo], train,
-                                    quiet, refs_at)
+                                    quiet, refs_at, protocol, allow_mixed)
         diffs[algo] = np.mean([r["diff"] for r in results], axis=0)
         gammas |= {r["gamma"] for r in results}
         rows.append(algo_row(algo, seeds, paths, results, runs_dir))
@@ -315,7 +353,7 @@ def run_qerror(
     with locked(out):
         for name, data in files.items():
             atomic_write(out / name, data)
-    return doc
+    return {**doc, "out": str(out)}  # where it went; not in the files, which stay portable
 
 
 def map_files(dataset_id: str, refs: dict[str, Any], policies: dict[str, Any]

@@ -84,9 +84,15 @@ class Run:
         return float(max(e["mean_return"] for e in self.evals))
 
     @property
-    def updates_per_s(self) -> float | None:
-        v = self.summary.get("updates_per_s")
-        return None if v is None else float(v)
+    def seed_updates_per_s(self) -> float | None:
+        """Updates of every seed trained with this one, per second of their process's
+        training time (a stack of k seeds makes k seed-updates per model update); None
+        where the run does not record how many seeds it was trained with."""
+        v = self.summary.get("seed_updates_per_s")
+        if v is None and self.summary.get("stacked_seeds") is not None:
+            per_model = self.summary.get("updates_per_s")
+            v = None if per_model is None else per_model * self.summary["stacked_seeds"]
+        return None if v is None or not v > 0 else float(v)
 
     @property
     def wall_time_s(self) -> float | None:
@@ -100,6 +106,7 @@ class Run:
         for key in ("num_updates", "eval_every", "eval_episodes"):
             proto.setdefault(key, cfg.get(key, self.config.get(key)))
         proto["num_updates"] = self.num_updates
+        proto.setdefault("precision", "fp32")  # runs from before bf16 existed
         return proto
 
 

@@ -158,6 +158,23 @@ def moving_average(values: Sequence[float], window: int) -> np.ndarray:
     return (csum[idx + 1] - csum[start]) / (idx + 1 - start)
 
 
+def centred_moving_average(values: Sequence[float], window: int) -> np.ndarray:
+    """Centred moving average whose window shrinks at both ends to stay centred:
+    y[i] = mean(x[i - k : i + k + 1]) with k = min(window // 2, i, n - 1 - i).
+
+    So y[0] = x[0] and y[-1] = x[-1]: a curve ends exactly at the last evaluation (the
+    final score a table reports), however few evaluations there are, instead of lagging
+    behind it as a trailing average does.
+    """
+    if window < 1:
+        raise ValueError(f"moving-average window must be >= 1, got {window}")
+    x = np.asarray(values, dtype=np.float64)
+    csum = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(x.size)
+    k = np.minimum(window // 2, np.minimum(idx, x.size - 1 - idx))
+    return (csum[idx + k + 1] - csum[idx - k]) / (2 * k + 1)
+
+
 def mean_std(values: Sequence[float]) -> tuple[float, float | None]:
     """Mean and sample standard deviation (ddof=1; None for a single seed)."""
     x = np.asarray(values, dtype=np.float64)

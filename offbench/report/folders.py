@@ -1,0 +1,82 @@
+"""Where report commands read and write by default, and the committed leaderboard they
+never touch unless told to.
+
+Runs default to ``offbench.train.DEFAULT_RUNS`` (what ``offbench eval`` writes), tables
+to ``<runs>/leaderboard``: beside the runs they summarize, so the tables' relative links
+to the runs' configs stay short and the pair moves as one folder, and inside a folder
+that is not committed (``/runs/`` is git-ignored).
+
+The committed leaderboard is recognised by a marker file, ``COMMITTED.md``, that the
+recorded regeneration (``scripts/make_leaderboards.py``) writes into its output folder.
+A folder is committed when it or any folder above it holds the marker: the committed
+runs (``leaderboards/runs``) are protected with their tables. A name on disk, not a
+path pattern, so a checkout under any name, a copy or a test's temp folder behaves the
+same. Two rules:
+
+- tables go into a committed folder only when ``--out`` names it (a default that lands
+  there is refused);
+- report commands never train into a committed runs folder (only the regeneration's
+  ``offbench eval --out leaderboards/runs`` does).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from offbench.errors import InvalidInputError
+from offbench.fs import atomic_write
+
+MARKER = "COMMITTED.md"
+TABLES = "leaderboard"  # the default tables folder inside a runs folder
+REGENERATE = "python scripts/make_leaderboards.py"
+MARKER_TEXT = (
+    "# Committed leaderboard\n\n"
+    f"This folder is the committed leaderboard, regenerated end to end by `{REGENERATE}`.\n"
+    "offbench writes tables here only when `--out` names this folder, and its report\n"
+    "commands (`compare --run-missing`, `qerror`) never train runs into it. Build your own\n"
+    "tables with `offbench leaderboard build` (runs from `runs/`, tables into\n"
+    "`runs/leaderboard/`).\n"
+)
+
+
+def committed_root(path: str | Path) -> Path | None:
+    """The nearest folder at or above ``path`` holding the marker, else None."""
+    p = Path(path).absolute()
+    for folder in (p, *p.parents):
+        if (folder / MARKER).is_file():
+            return folder
+    return None
+
+
+def mark_committed(out: str | Path) -> Path:
+    """Write the marker into ``out`` (the recorded regeneration does, nothing else)."""
+    marker = Path(out) / MARKER
+    atomic_write(marker, MARKER_TEXT)
+    return marker
+
+
+def tables_folder(runs: str | Path, out: str | Path | None) -> Path:
+    """``out`` as named, or ``<runs>/leaderboard``; a default inside a committed folder is
+    refused in one line (naming ``--out`` is how one asks for it)."""
+    if out is not None:
+        return Path(out)
+    default = Path(runs) / TABLES
+    root = committed_root(default)
+    if root is not None:
+        raise InvalidInputError(
+            f"--out defaults to {default}, inside the committed leaderboard {root} "
+            f"(it holds {MARKER}); pass --out DIR for your tables, or --out {root} to "
+            f"rewrite the committed tables on purpose (as {REGENERATE} does)"
+        )
+    return default
+
+
+def check_can_train(runs_dir: str | Path, todo: list[str], what: str) -> None:
+    """Refuse to train ``todo`` (run names) into a committed runs folder."""
+    root = committed_root(runs_dir)
+    if todo and root is not None:
+        raise InvalidInputError(
+            f"{what} would train {todo[0]}{' and more' if len(todo) > 1 else ''} into "
+            f"{runs_dir}, inside the committed leaderboard {root} (it holds {MARKER}); "
+            "drop --runs to train into runs/ (the default), or pass another --runs folder"
+        )
