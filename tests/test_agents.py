@@ -96,9 +96,19 @@ def test_same_seed_gives_identical_metrics(name):
 
 @pytest.mark.parametrize("name", ALL)
 def test_a_few_hundred_updates_reduce_the_loss(name):
-    agent, data, gen = _make(name, lr=1e-3) if name in ALGOS else _make(name)
+    from offbench.agents.base import NetAgent
+
+    faster = issubclass(get_algo(name), NetAgent)  # Adam at 3e-4 needs more than 300 steps
+    agent, data, gen = _make(name, lr=1e-3) if faster else _make(name)
     losses = [m["loss"] for m in _run(agent, data, gen, 300)]
     assert sum(losses[-30:]) / 30 < 0.7 * sum(losses[:30]) / 30
+
+
+# The contract every agent passes, built in or not: tests/test_plugins.py runs the same
+# functions on a plugin installed through the ``offbench.algos`` entry-point group.
+CONTRACT = [test_update_returns_finite_float_metrics_with_a_loss, test_act_and_outputs_shapes,
+            test_state_dict_round_trip_gives_identical_actions,
+            test_same_seed_gives_identical_metrics, test_a_few_hundred_updates_reduce_the_loss]
 
 
 def test_loading_another_agents_state_is_one_clear_error():
@@ -333,3 +343,140 @@ def test_a_plugin_can_point_at_its_spec(monkeypatch):
     assert reg.display_label("toyspec") == "Toy"
     with pytest.raises(InvalidInputError, match="points at the spec of 'toyspec'"):
         spec("misnamed")
+
+
+def _dql_variant(**attrs):
+    """A user's DQL subclass with the given class attributes (methods included)."""
+    from offbench.agents.dql import DQL
+
+    return type("MyDQL", (DQL,), attrs)
+
+
+def _own_update(self, batch):  # a rewritten update that knows nothing of huber or targets
+    from offbench.agents.base import pick
+
+    q = pick(self.q(batch.obs), batch.actions)
+    loss = (q - batch.rewards).pow(2).mean(-1)
+    self.step(self.q_opt, loss)
+    return {"loss": loss.detach()}
+
+
+@pytest.mark.parametrize("option, value", [("huber", True), ("target_update", "hard"),
+                                           ("target_every", 10), ("tau_polyak", 0.5)])
+def test_an_option_a_rewritten_update_does_not_vouch_for_is_refused(option, value):
+    mine = _dql_variant(update=_own_update)
+    with pytest.raises(InvalidInputError, match=re.escape(
+            f"MyDQL does not implement {option}={value!r} (MyDQL.update does not list "
+            f"'{option}' in its supports)")):
+        make_config(mine, {option: value})
+    make_config(mine, {"lr": 1e-3})  # options it does not touch stay free
+    vouched = _dql_variant(update=_own_update, supports=(option,))
+    assert getattr(make_config(vouched, {option: value}), option) == value
+
+
+def test_options_follow_the_method_that_implements_them():
+    # Only the target changes: the shared update and after_update still implement everything.
+    only_target = _dql_variant(target=lambda self, batch: batch.rewards)
+    make_config(only_target, {"huber": True, "target_update": "hard", "target_every": 5})
+    # A new after_update vouches for the target options itself; huber stays QAgent's.
+    own_copy = _dql_variant(after_update=lambda self: None)
+    make_config(own_copy, {"huber": True})
+    with pytest.raises(InvalidInputError, match=r"MyDQL.after_update does not list"):
+        make_config(own_copy, {"target_update": "hard"})
+    # Vouching is not inherited: a subclass of a vouching class that rewrites update again.
+    cql_variant = type("MyCQL", (get_algo("cql"),), {"update": _own_update})
+    make_config(get_algo("cql"), {"huber": True})
+    with pytest.raises(InvalidInputError, match="MyCQL.update does not list 'huber'"):
+        make_config(cql_variant, {"huber": True})
+
+
+@pytest.mark.parametrize("name", ["cql", "iql", "diql"])
+def test_builtins_that_rewrite_update_implement_the_shared_options(name):
+    cfg = make_config(get_algo(name), {"huber": True, "target_update": "hard",
+                                       "target_every": 7, "tau_polyak": 0.1})
+    assert (cfg.huber, cfg.target_update, cfg.target_every) == (True, "hard", 7)
+
+
+def test_bc_refuses_the_q_learning_options_it_never_had():
+    with pytest.raises(InvalidInputError, match="BC does not implement huber=True"):
+        make_config(get_algo("bc"), {"huber": "true"})
+    with pytest.raises(InvalidInputError, match="leave target_update at its default 'polyak'"):
+        make_config(get_algo("bc"), {"target_update": "hard"})
+
+
+def test_the_stacking_entry_refuses_ignored_options_too():
+    from offbench.agents.batched import stacked_agent
+
+    mine = _dql_variant(update=_own_update)
+    cfg = mine.Config(huber=True, hidden=(8,))  # built directly, past make_config
+    with pytest.raises(InvalidInputError, match="does not implement huber"):
+        stacked_agent(mine, [cfg], OBS_DIM, NUM_ACTIONS)
+
+
+def test_after_update_implements_hard_and_polyak_targets():
+    hard, data, gen = _make("dql", target_update="hard", target_every=3, lr=1e-2)
+
+    def same(agent):
+        return all(torch.equal(a, b) for a, b in zip(agent.q.parameters(),
+                                                     agent.q_target.parameters(), strict=True))
+
+    assert same(hard)
+    _run(hard, data, gen, 2)
+    assert not same(hard)
+    _run(hard, data, gen, 1)
+    assert same(hard) and hard.updates_done == 3  # the copy at update 3
+    polyak, data, gen = _make("dql", tau_polyak=0.25, lr=1e-2)
+    before = [p.clone() for p in polyak.q_target.parameters()]
+    _run(polyak, data, gen, 1)
+    for old, new, online in zip(before, polyak.q_target.parameters(), polyak.q.parameters(),
+                                strict=True):
+        assert torch.allclose(new, 0.75 * old + 0.25 * online)
+
+
+class _NoDims:
+    Config = get_algo("dql").Config
+    update = act = state_dict = load_state_dict = q_values = lambda self, *a: None
+
+    def __init__(self, config):
+        self.config = config
+
+
+class _NoStackSize(_NoDims):
+    stackable = True
+
+    def __init__(self, config, obs_dim, num_actions):
+        self.config = config
+
+
+def test_a_wrong_constructor_is_one_line_naming_the_expected_one(monkeypatch):
+    monkeypatch.setattr(reg, "_REGISTRY", dict(reg._REGISTRY))
+    reg.register(AlgoSpec("nodims", "tests.test_agents:_NoDims"))
+    expected = "offbench builds agents as Agent(config, obs_dim, num_actions[, stack_size])"
+    with pytest.raises(InvalidInputError, match=re.escape(
+            "cannot build tests.test_agents:_NoDims(config) (too many positional arguments): "
+            + expected)):
+        get_algo("nodims")
+    with pytest.raises(InvalidInputError, match="unexpected keyword argument 'stack_size'"):
+        get_algo("tests.test_agents:_NoStackSize")
+    from offbench.agents.batched import stacked_agent
+
+    with pytest.raises(InvalidInputError, match=re.escape(expected)):  # a class passed directly
+        stacked_agent(_NoDims, [make_config(_NoDims, {})], OBS_DIM, NUM_ACTIONS)
+
+
+def test_builtins_come_from_offbench_itself():
+    assert all(reg.algo_origin(get_algo(name)) is None for name in ALGOS)
+    assert reg.algo_origin(get_algo(EXTERNAL)) is None  # a module in a checkout, not installed
+    import typer
+
+    assert reg.algo_origin(typer.Typer) == {"distribution": "typer", "version": typer.__version__}
+
+
+def test_a_q_agent_without_a_target_is_one_line_before_training():
+    from offbench.agents.base import QAgent
+    from offbench.agents.batched import stacked_agent
+
+    empty = type("Empty", (QAgent,), {})
+    with pytest.raises(InvalidInputError, match="Empty keeps QAgent's update but defines no "
+                                                "target"):
+        stacked_agent(empty, [make_config(empty, {"hidden": (8,)})], OBS_DIM, NUM_ACTIONS)

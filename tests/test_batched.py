@@ -15,7 +15,6 @@ from offbench.cli import app
 from offbench.errors import OffbenchError
 from offbench.train import run_seeds, seeds
 from offbench.train.loop import train, train_stacked
-from offbench.train.protocol import RunProtocol
 from offbench.train.runs import load_checkpoint, read_json, read_jsonl, run_path
 from offbench.train.seeds import plan_workers
 from tests._agent_fixtures import ToyAgent, cartpole_dataset, install_cartpole, tiny_batch_source
@@ -157,7 +156,7 @@ def test_worker_processes_write_the_same_runs(tmp_path):
     two = run_seeds("cql", dataset_id, [0, 1, 2], tmp_path / "two", over, quiet=True,
                     workers=2, stack_seeds=True)
     assert [s["seed"] for s in two] == [0, 1, 2]
-    assert [s["stacked_seeds"] for s in two] == [2, 1, 2]  # seeds 0, 2 in one worker
+    assert [s["stacked_seeds"] for s in one] == [1, 1, 1]
     assert [s["final_return"] for s in one] == [s["final_return"] for s in two]
     for s in (0, 1, 2):
         _assert_same_run(run_path(tmp_path / "two", dataset_id, "cql", s),
@@ -182,11 +181,9 @@ def test_external_agent_trains_one_seed_at_a_time(cartpole, tmp_path):
     cfgs = [ToyAgent.Config(seed=s, num_updates=20, eval_every=10) for s in (0, 1)]
     with pytest.raises(ValueError, match="cannot stack 2 seeds"):
         train_stacked(ToyAgent, cartpole, cfgs, [tmp_path / "a", tmp_path / "b"], quiet=True)
-    # the path run_seeds takes for it: one plain run per seed
-    path = "tests._agent_fixtures:ToyAgent"
-    got = seeds._train_seeds(path, cartpole, cfgs[0], RunProtocol(20, 10, 10, 100), [0, 1],
-                             tmp_path, stack_seeds=False,
-                            resume=False, overwrite=False, quiet=True)
+    # what run_seeds does with it: one plain run per seed
+    got = run_seeds("tests._agent_fixtures:ToyAgent", install_cartpole(steps=1500), [0, 1],
+                    tmp_path, {"num_updates": 20, "eval_every": 10}, quiet=True, workers=1)
     assert [s["stacked_seeds"] for s in got] == [1, 1]
 
 

@@ -2,9 +2,12 @@
 
 A new method implements :class:`Agent` in one file: a ``Config`` dataclass (subclass
 :class:`AgentConfig` to inherit the shared names and their checks), a constructor
-``Agent(config, obs_dim, num_actions)``, ``update``, ``act``, ``state_dict`` /
-``load_state_dict`` and, optionally, ``q_values`` and ``pretrain``. Nothing else in
-offbench needs to change: ``offbench eval --algo mypkg.mod:MyAgent`` loads it.
+``Agent(config, obs_dim, num_actions[, stack_size])``, ``update``, ``act``,
+``state_dict`` / ``load_state_dict`` and, optionally, ``q_values`` and ``pretrain``.
+Nothing else in offbench needs to change: ``offbench eval --algo mypkg.mod:MyAgent``
+loads it. A Q-learning method is shortest as a :class:`QAgent` subclass: it inherits the
+TD update, stacked seeds, checkpoints and the shared options, and writes only its
+``target`` (Double DQN is one method).
 """
 
 from __future__ import annotations
@@ -17,7 +20,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from offbench.agents.config import AgentConfig, option  # noqa: F401  (re-exported)
+from offbench.agents.config import (
+    TARGET_OPTIONS,
+    AgentConfig,
+    option,  # noqa: F401  (re-exported)
+)
 from offbench.agents.nets import adam, frozen_copy, hard_update, mlp, polyak_update
 from offbench.errors import DamagedDataError
 
@@ -138,14 +145,22 @@ class NetAgent:
     """Shared core of the built-in agents: a main net ``q``, its target copy, Adam, acting.
 
     Agents (one level below :class:`NetAgent` or :class:`QAgent`, never deeper) add
-    their networks in ``__init__`` and write ``update`` with ``dim=-1`` reductions, so
+    their networks in ``__init__`` (:meth:`mlp`) and write ``update`` with ``dim=-1`` reductions, so
     the same code trains one seed on ``(B, ...)`` batches or a stack of ``stack_size``
-    seeds on ``(S, B, ...)``. Every ``nn.Module`` and optimizer attribute is saved by
+    seeds on ``(S, B, ...)``. ``update`` ends with :meth:`step` per optimizer and one
+    :meth:`after_update`. Every ``nn.Module`` and optimizer attribute is saved by
     ``state_dict``. Acting is greedy on the main net's outputs.
+
+    ``supports`` lists the shared options a class's *own* methods implement (not
+    inherited, like ``stackable``): :meth:`after_update` implements the target-update
+    options here, so a class that writes its own ``update`` (which must call it) or
+    ``after_update`` lists the ones it honours, and any other set off its default is
+    refused (:func:`offbench.agents.config.check_options`).
     """
 
     Config = AgentConfig
     uses_target = True
+    supports = TARGET_OPTIONS  # after_update: Polyak or periodic hard copies into q_target
 
     def __init__(self, config: AgentConfig, obs_dim: int, num_actions: int,
                  stack_size: int | None = None) -> None:
@@ -154,7 +169,7 @@ class NetAgent:
         self.num_actions = int(num_actions)
         self.stack_size = stack_size
         self.device = torch.device(config.device)
-        self.q = self._mlp(self.num_actions, config.hidden)
+        self.q = self.mlp(self.num_actions, config.hidden)
         self.q_opt = adam(self.q.parameters(), config.lr, stack_size)
         if self.uses_target:
             self.q_target = frozen_copy(self.q)
@@ -163,9 +178,14 @@ class NetAgent:
             self._online_params = list(self.q.parameters())
         self.updates_done = 0
 
-    def _mlp(self, out_dim: int, hidden, in_dim: int | None = None) -> nn.Module:
-        """An MLP on observations (or ``in_dim`` inputs) on the device, stacked if ``stack_size``."""
-        net = mlp(self.obs_dim if in_dim is None else in_dim, out_dim, hidden, self.stack_size)
+    def mlp(self, out_dim: int, hidden, in_dim: int | None = None) -> nn.Module:
+        """An MLP on observations (or ``in_dim`` inputs) on the device, stacked if ``stack_size``.
+
+        For a method's own networks (IQL's V); ``nets.adam(params, lr, self.stack_size)``
+        is the matching optimizer, and both are checkpointed as attributes.
+        """
+        in_dim = self.obs_dim if in_dim is None else in_dim
+        net = mlp(in_dim, out_dim, hidden, self.stack_size)  # nets.mlp, the module function
         return net.to(self.device)
 
     def _obs(self, obs: Tensor | np.ndarray) -> Tensor:
@@ -184,14 +204,19 @@ class NetAgent:
         """Greedy actions, the argmax of the main net: (N,) int64, or (S, N) when stacked."""
         return self._outputs(obs).argmax(dim=-1)
 
-    def _step(self, optimizer: torch.optim.Optimizer, loss: Tensor) -> None:
+    def step(self, optimizer: torch.optim.Optimizer, loss: Tensor) -> None:
+        """One gradient step of ``optimizer`` on ``loss`` (0-d, or one loss per stacked seed)."""
         optimizer.zero_grad(set_to_none=True)
         # A sum over seeds when stacked: seed i's gradient is its own loss's.
         (loss if loss.dim() == 0 else loss.sum()).backward()
         optimizer.step()
 
-    def _after_update(self) -> None:
-        """Count the update and move Q_hat towards Q_theta (Polyak, or a periodic copy)."""
+    def after_update(self) -> None:
+        """Count the update and move Q_hat towards Q_theta (Polyak, or a periodic copy).
+
+        Call it once at the end of every ``update``: it implements ``target_update``,
+        ``tau_polyak`` and ``target_every``.
+        """
         self.updates_done += 1
         if not self.uses_target:
             return
@@ -233,7 +258,33 @@ class NetAgent:
 
 
 class QAgent(NetAgent):
-    """A :class:`NetAgent` whose main net is a Q-function: it has ``q_values``."""
+    """The base for Q-learning methods: a TD update of Q_theta towards :meth:`target`.
+
+    ``update`` is ``y = self.target(batch)``, the TD loss of Q_theta(s, a_data) against
+    y (squared, or Huber with ``huber=True``), :meth:`step` and :meth:`after_update`.
+    A method that changes only the backup writes ``target`` (DQL, Double DQN); one that
+    changes the loss writes ``update`` from the same parts (CQL) and lists in its own
+    ``supports`` the shared options it keeps honouring. Acting is greedy on Q_theta.
+    """
+
+    supports = ("huber", *TARGET_OPTIONS)  # update's TD loss, and its after_update call
+
+    def target(self, batch: Batch) -> Tensor:
+        """The regression target y for Q_theta(s, a_data): (B,), or (S, B) when stacked.
+
+        ``update`` calls it under ``torch.no_grad()``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} must define target(batch)")
+
+    def update(self, batch: Batch) -> dict[str, Tensor]:
+        """One TD step on the batch: metrics ``loss`` (= ``td_loss``) and ``q_mean``."""
+        with torch.no_grad():
+            y = self.target(batch)
+        q = pick(self.q(batch.obs), batch.actions)
+        loss = td_loss(q, y, self.config.huber)
+        self.step(self.q_opt, loss)
+        self.after_update()
+        return {"loss": loss.detach(), "td_loss": loss.detach(), "q_mean": q.detach().mean(-1)}
 
     @torch.no_grad()
     def q_values(self, obs: Tensor | np.ndarray) -> Tensor:

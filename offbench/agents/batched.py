@@ -28,6 +28,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from offbench.errors import InvalidInputError
+
 
 def stackable(agent_cls: type) -> bool:
     """Whether ``agent_cls(config, obs_dim, num_actions, stack_size=S)`` is supported.
@@ -129,12 +131,30 @@ class Stack:
             self.agent.load_state_dict(stack_states(states, self.agent.state_dict()))
 
 
+def _check_target(agent_cls: type) -> None:
+    """A QAgent subclass that keeps QAgent's update must say what it regresses towards."""
+    from offbench.agents.base import QAgent
+
+    if (isinstance(agent_cls, type) and issubclass(agent_cls, QAgent)
+            and agent_cls.update is QAgent.update and agent_cls.target is QAgent.target):
+        raise InvalidInputError(
+            f"{agent_cls.__name__} keeps QAgent's update but defines no target(batch): "
+            "write target (DQL's is max_a' Q_hat(s', a')) or an update of its own")
+
+
 def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions: int) -> Stack:
     """An agent training ``len(configs)`` seeds at once, seed i initialized exactly as alone.
 
     ``configs`` differ only in ``seed``; the stacked agent keeps the first as its config.
-    An agent that cannot stack trains one seed, wrapped as a stack of one.
+    An agent that cannot stack trains one seed, wrapped as a stack of one. A constructor
+    offbench cannot call, or a shared option the agent would ignore, is one line.
     """
+    from offbench.agents.config import check_options
+    from offbench.agents.registry import check_constructor
+
+    check_constructor(agent_cls, stacked=stackable(agent_cls))
+    check_options(agent_cls, configs[0])
+    _check_target(agent_cls)
     if not stackable(agent_cls):
         if len(configs) != 1:
             raise ValueError(f"{agent_cls.__name__} cannot stack {len(configs)} seeds")

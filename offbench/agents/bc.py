@@ -28,8 +28,8 @@ class BC(NetAgent):
     def update(self, batch: Batch) -> dict[str, Tensor]:
         logits = self.q(batch.obs)
         loss = -pick(F.log_softmax(logits, dim=-1), batch.actions).mean(-1)  # cross-entropy
-        self._step(self.q_opt, loss)
-        self._after_update()
+        self.step(self.q_opt, loss)
+        self.after_update()
         accuracy = (logits.detach().argmax(-1) == batch.actions).float().mean(-1)
         return {"loss": loss.detach(), "bc_loss": loss.detach(), "accuracy": accuracy}
 

@@ -105,6 +105,55 @@ class AgentConfig:
         validate(self)
 
 
+# Shared options that the agent bases (offbench.agents.base) implement inside methods, by
+# the methods each needs: ``after_update`` moves the target net and ``update`` must call
+# it; ``update`` computes the Huber TD loss. The class that writes one of these methods
+# vouches for the options its code honours in its own ``supports`` (inherited values do
+# not count, as with ``stackable``); set off its default, an option nobody vouches for is
+# refused in one line, not silently ignored.
+TARGET_OPTIONS = ("target_update", "tau_polyak", "target_every")
+OPTION_METHODS: dict[str, tuple[str, ...]] = {
+    "huber": ("update",), **{name: ("update", "after_update") for name in TARGET_OPTIONS},
+}
+
+
+def unimplemented(agent_cls: type, name: str) -> str | None:
+    """The ``Class.method`` that would ignore shared option ``name``, or None if
+    ``agent_cls`` implements it (see ``OPTION_METHODS``)."""
+    for method in OPTION_METHODS.get(name, ()):
+        # The class whose own code runs for ``method`` (the agent itself if none has it).
+        owner = next((c for c in agent_cls.__mro__ if method in vars(c)), agent_cls)
+        if name not in vars(owner).get("supports", ()):
+            return f"{owner.__name__}.{method}"
+    return None
+
+
+def ignored_options(agent_cls: type, config: Any) -> list[tuple[str, str]]:
+    """(option, ``Class.method`` that would ignore it) for each shared option ``config``
+    sets off its default that ``agent_cls`` does not implement."""
+    defaults = {f.name: _default(f) for f in dataclasses.fields(config)}
+    ignored = []
+    for name in OPTION_METHODS:
+        if name in defaults and getattr(config, name) != defaults[name]:
+            where = unimplemented(agent_cls, name)
+            if where:
+                ignored.append((name, where))
+    return ignored
+
+
+def check_options(agent_cls: type, config: Any) -> None:
+    """Refuse a shared option set off its default that the agent would silently ignore."""
+    ignored = ignored_options(agent_cls, config)
+    if not ignored:
+        return
+    name, where = ignored[0]
+    default = next(_default(f) for f in dataclasses.fields(config) if f.name == name)
+    raise InvalidInputError(
+        f"{agent_cls.__name__} does not implement {name}={getattr(config, name)!r} ({where} "
+        f"does not list '{name}' in its supports); leave {name} at its default {default!r}"
+    )
+
+
 def config_class(agent_cls: type) -> type:
     """The agent's config dataclass (``AgentConfig`` when it declares none)."""
     cfg = getattr(agent_cls, "Config", AgentConfig)
@@ -259,8 +308,9 @@ def _parse(name: str, text: str, default: Any) -> Any:
 def make_config(agent_cls: type, overrides: dict[str, Any] | None = None) -> Any:
     """Build the agent's config from defaults plus overrides (strings are parsed).
 
-    Unknown keys, unparsable values and values out of their declared bounds are user
-    errors, raised before any work starts.
+    Unknown keys, unparsable values, values out of their declared bounds and shared
+    options the agent does not implement (:func:`check_options`) are user errors, raised
+    before any work starts.
     """
     cfg_cls = config_class(agent_cls)
     opts = {o["name"]: o for o in config_options(cfg_cls)}
@@ -278,4 +328,5 @@ def make_config(agent_cls: type, overrides: dict[str, Any] | None = None) -> Any
     config = cfg_cls(**kwargs)
     if not isinstance(config, AgentConfig):
         validate(config)  # a third-party config: its declared types, and bounds if any
+    check_options(agent_cls, config)
     return config

@@ -15,8 +15,16 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from offbench.agents.base import AgentConfig, Batch, QAgent, option, pick, td_loss
-from offbench.agents.dql import dql_target
+from offbench.agents.base import (
+    TARGET_OPTIONS,
+    AgentConfig,
+    Batch,
+    QAgent,
+    option,
+    pick,
+    td_loss,
+)
+from offbench.agents.dql import DQL
 
 
 def cql_penalty(q_all: Tensor, actions: Tensor) -> Tensor:
@@ -35,18 +43,20 @@ class CQL(QAgent):
 
     Config = CQLConfig
     stackable = True  # dim=-1 reductions only: stacked seeds train as one model
+    supports = ("huber", *TARGET_OPTIONS)  # its own update keeps td_loss and after_update
+
+    target = DQL.target  # DQN's backup: CQL changes the loss, not the target
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         with torch.no_grad():
-            q_next = self.q_target(batch.next_obs).amax(-1)
-            y = dql_target(batch.rewards, batch.terminated, self.config.gamma, q_next)
+            y = self.target(batch)
         q_all = self.q(batch.obs)
         q = pick(q_all, batch.actions)
         td = td_loss(q, y, self.config.huber)
         penalty = cql_penalty(q_all, batch.actions)
         loss = td + self.config.cql_alpha * penalty
-        self._step(self.q_opt, loss)
-        self._after_update()
+        self.step(self.q_opt, loss)
+        self.after_update()
         return {
             "loss": loss.detach(), "td_loss": td.detach(), "cql_penalty": penalty.detach(),
             "q_mean": q.detach().mean(-1),

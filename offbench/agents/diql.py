@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from offbench.agents.base import (
+    TARGET_OPTIONS,
     AgentConfig,
     Batch,
     QAgent,
@@ -83,15 +84,20 @@ class DIQLConfig(AgentConfig):
 
 
 class DIQL(QAgent):
-    """IQL's V, a target that trusts Q_hat's max action as far as RND says it is in-data."""
+    """IQL's V, a target that trusts Q_hat's max action as far as RND says it is in-data.
+
+    Its own ``update`` computes the target inline, from the one target-net pass over s
+    and s' that V's loss shares, so it has no separate ``target``.
+    """
 
     Config = DIQLConfig
     stackable = True  # dim=-1 reductions only: stacked seeds train as one model
+    supports = ("huber", *TARGET_OPTIONS)  # its own update keeps td_loss and after_update
 
     def __init__(self, config: DIQLConfig, obs_dim: int, num_actions: int,
                  stack_size: int | None = None) -> None:
         super().__init__(config, obs_dim, num_actions, stack_size)
-        self.v = self._mlp(1, config.hidden)
+        self.v = self.mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr, stack_size)
         self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out,
                        stack_size)
@@ -112,7 +118,7 @@ class DIQL(QAgent):
         for _ in range(cfg.rnd_updates):
             b = data.sample(cfg.batch_size, generator)
             loss = self.rnd.loss(state_action_input(b.obs, b.actions, self.num_actions))
-            self._step(self.rnd_opt, loss)
+            self.step(self.rnd_opt, loss)
         if cfg.alpha_norm == "dataset":
             with torch.no_grad():
                 dist = torch.cat([
@@ -144,7 +150,7 @@ class DIQL(QAgent):
             q_hat = pick(q_hat_s, batch.actions)
         v = self.v(batch.obs).squeeze(-1)
         v_loss = expectile_loss(q_hat - v, cfg.expectile)
-        self._step(self.v_opt, v_loss)
+        self.step(self.v_opt, v_loss)
 
         with torch.no_grad():
             q_next_max, a_max = q_hat_next.max(dim=-1)
@@ -153,8 +159,8 @@ class DIQL(QAgent):
             y = diql_target(batch.rewards, batch.terminated, cfg.gamma, v_next, q_next_max, alpha)
         q = pick(self.q(batch.obs), batch.actions)
         q_loss = td_loss(q, y, cfg.huber)
-        self._step(self.q_opt, q_loss)
-        self._after_update()
+        self.step(self.q_opt, q_loss)
+        self.after_update()
         return {
             "loss": v_loss.detach() + q_loss.detach(), "v_loss": v_loss.detach(),
             "td_loss": q_loss.detach(), "q_mean": q.detach().mean(-1),

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from offbench.agents.base import (
+    TARGET_OPTIONS,
     AgentConfig,
     Batch,
     QAgent,
@@ -55,15 +56,21 @@ class IQL(QAgent):
 
     Config = IQLConfig
     stackable = True  # dim=-1 reductions only: stacked seeds train as one model
+    supports = ("huber", *TARGET_OPTIONS)  # its own update keeps td_loss and after_update
 
     def __init__(self, config: IQLConfig, obs_dim: int, num_actions: int,
                  stack_size: int | None = None) -> None:
         super().__init__(config, obs_dim, num_actions, stack_size)
-        self.v = self._mlp(1, config.hidden)
+        self.v = self.mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr, stack_size)
         if config.policy == "awr":
-            self.pi = self._mlp(self.num_actions, config.hidden)
+            self.pi = self.mlp(self.num_actions, config.hidden)
             self.pi_opt = adam(self.pi.parameters(), config.lr, stack_size)
+
+    def target(self, batch: Batch) -> Tensor:
+        """IQL's in-sample backup through V(s')."""
+        return iql_target(batch.rewards, batch.terminated, self.config.gamma,
+                          self.v(batch.next_obs).squeeze(-1))
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         cfg = self.config
@@ -71,14 +78,13 @@ class IQL(QAgent):
             q_hat = pick(self.q_target(batch.obs), batch.actions)
         v = self.v(batch.obs).squeeze(-1)
         v_loss = expectile_loss(q_hat - v, cfg.expectile)
-        self._step(self.v_opt, v_loss)
+        self.step(self.v_opt, v_loss)
 
         with torch.no_grad():
-            y = iql_target(batch.rewards, batch.terminated, cfg.gamma,
-                           self.v(batch.next_obs).squeeze(-1))
+            y = self.target(batch)  # from the V just stepped, as in IQL's code
         q = pick(self.q(batch.obs), batch.actions)
         q_loss = td_loss(q, y, cfg.huber)
-        self._step(self.q_opt, q_loss)
+        self.step(self.q_opt, q_loss)
 
         metrics = {
             "v_loss": v_loss.detach(), "td_loss": q_loss.detach(), "q_mean": q.detach().mean(-1)
@@ -88,10 +94,10 @@ class IQL(QAgent):
             weights = torch.exp(cfg.awr_beta * (q_hat - v.detach())).clamp(max=cfg.awr_clip)
             logp = pick(F.log_softmax(self.pi(batch.obs), dim=-1), batch.actions)
             pi_loss = -(weights * logp).mean(-1)
-            self._step(self.pi_opt, pi_loss)
+            self.step(self.pi_opt, pi_loss)
             metrics["pi_loss"] = pi_loss.detach()
             loss = loss + pi_loss.detach()
-        self._after_update()
+        self.after_update()
         metrics["loss"] = loss
         return metrics
 

@@ -15,12 +15,19 @@ Third-party algorithms come in three ways, all ending in a spec:
   ``mymethod = "mypkg.agent:SPEC"`` naming an :class:`AlgoSpec`;
 - ``--algo mypkg.agent:MyAgent`` directly, likewise.
 
+Every class is checked when loaded: its spec's promises, and a constructor offbench can
+call as ``Agent(config, obs_dim, num_actions[, stack_size])``. :func:`algo_origin` names
+the installed distribution (and version) a third-party class comes from.
+
 Kept free of torch so ``offbench --help`` stays fast.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
+import importlib.metadata
+import inspect
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
@@ -29,6 +36,7 @@ from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 # Registered specs sort by ``order``; classes named by path or plugin come after them.
 UNREGISTERED_ORDER = 1000
 _REQUIRED = ("update", "act", "state_dict", "load_state_dict")
+CONSTRUCTOR = "Agent(config, obs_dim, num_actions[, stack_size])"
 
 
 @dataclass(frozen=True)
@@ -59,7 +67,28 @@ class AlgoSpec:
                 f"algorithm {self.name} says it is stackable but {cls.__name__} does not set "
                 "stackable = True itself: set it on the class or register stackable=False"
             )
+        check_constructor(cls, stacked=self.stackable)
         return cls
+
+
+def check_constructor(cls: type, stacked: bool = False) -> None:
+    """Refuse, in one line, a class offbench cannot build as ``cls(config, obs_dim,
+    num_actions)`` (plus ``stack_size=S`` when ``stacked``), before any work starts."""
+    try:
+        sig = inspect.signature(cls)
+    except (TypeError, ValueError):
+        return  # no introspectable signature (a C type): the call itself will tell
+    try:
+        if stacked:
+            sig.bind(None, 1, 1, stack_size=2)
+        else:
+            sig.bind(None, 1, 1)
+    except TypeError as exc:
+        raise InvalidInputError(
+            f"cannot build {cls.__module__}:{cls.__qualname__}{sig} ({exc}): offbench builds "
+            f"agents as {CONSTRUCTOR}; give {cls.__name__}.__init__ that signature"
+            + (" (stack_size is a keyword; or set stackable = False)" if stacked else "")
+        ) from None
 
 
 def own_stackable(cls: type) -> bool:
@@ -186,6 +215,39 @@ def _plugin_spec(name: str, path: str) -> AlgoSpec:
     return spec_of_class(name, path, _import(path, name))
 
 
+def algo_origin(agent_cls: type) -> dict[str, str] | None:
+    """``{"distribution": name, "version": version}`` of the installed package providing
+    ``agent_cls``, for ``config.json``; None for offbench's own classes (its version is
+    recorded already) and for a class on no installed distribution (a module on
+    PYTHONPATH or in a checkout)."""
+    top = agent_cls.__module__.partition(".")[0]
+    if top == "offbench":
+        return None
+    dist = _entry_point_dist(top)
+    if dist is None:
+        names = _packages_distributions().get(top) or []
+        try:
+            dist = importlib.metadata.distribution(names[0]) if names else None
+        except importlib.metadata.PackageNotFoundError:
+            dist = None
+    if dist is None:
+        return None
+    return {"distribution": dist.metadata["Name"], "version": dist.version}
+
+
+def _entry_point_dist(top: str):
+    """The distribution whose ``offbench.algos`` entry point lives in package ``top``."""
+    for ep in entry_points(group="offbench.algos"):
+        if ep.module.partition(".")[0] == top and getattr(ep, "dist", None) is not None:
+            return ep.dist
+    return None
+
+
+@functools.lru_cache(maxsize=1)
+def _packages_distributions() -> dict[str, list[str]]:
+    return importlib.metadata.packages_distributions()  # scans every installed package
+
+
 def _register_builtins() -> None:
     builtins = [
         ("dql", "offbench.agents.dql:DQL", True),
@@ -202,5 +264,6 @@ def _register_builtins() -> None:
 
 _register_builtins()
 
-__all__ = ["AlgoSpec", "algo_names", "builtin_names", "display_label", "display_order", "get_algo",
-           "own_stackable", "register", "spec", "spec_of_class"]
+__all__ = ["CONSTRUCTOR", "AlgoSpec", "algo_names", "algo_origin", "builtin_names",
+           "check_constructor", "display_label", "display_order", "get_algo", "own_stackable",
+           "register", "spec", "spec_of_class"]

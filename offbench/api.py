@@ -1,0 +1,218 @@
+"""The Python API: the CLI's train-evaluate-load loop as three functions.
+
+    offbench.fit(algo, dataset=..., seeds=..., steps=..., out=..., **options)
+        what ``offbench eval`` does: one run folder per seed; returns a :class:`FitResult`
+    offbench.load_agent(run_dir)
+        the agent a run folder's ``config.json`` and ``checkpoint.pt`` describe, ready to ``act``
+    offbench.evaluate(agent_or_run_dir, episodes=..., dataset=...)
+        greedy returns on the dataset's environment, with the run's evaluation seeds
+
+Why ``fit`` and not ``train``: ``offbench.train`` is the subpackage holding the loop and
+the run folders, and Python sets a package's attribute to its subpackage whenever that
+subpackage is first imported, so a function of the same name would be silently replaced
+by the module mid-session. ``fit`` is d3rlpy's name for the same call.
+
+Kept free of torch at import (``import offbench`` stays fast): every function imports
+what it needs when called.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from offbench.errors import InvalidInputError
+from offbench.train import DEFAULT_DATASET, DEFAULT_RUNS
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What :func:`fit` trained: each seed's ``summary.json`` fields plus its ``run_dir``."""
+
+    algo: str
+    dataset: str
+    summaries: list[dict[str, Any]]
+
+    @property
+    def run_dirs(self) -> list[Path]:
+        """One run folder per seed, in the order of ``seeds``."""
+        return [Path(s["run_dir"]) for s in self.summaries]
+
+    @property
+    def final_returns(self) -> list[float]:
+        """Each seed's mean return at the last evaluation."""
+        return [s["final_return"] for s in self.summaries]
+
+    @property
+    def mean_final_normalized(self) -> float | None:
+        """The mean D4RL-normalized final score over seeds (None without reference scores)."""
+        norms = [s["final_normalized"] for s in self.summaries]
+        return None if None in norms else sum(norms) / len(norms)
+
+
+def _seed_list(seeds: int | str | Iterable[int]) -> list[int]:
+    from offbench.train import parse_seeds
+
+    if isinstance(seeds, str):
+        return parse_seeds(seeds)
+    items = [seeds] if isinstance(seeds, int) else list(seeds)
+    if not items or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in items):
+        raise InvalidInputError(
+            f"seeds={seeds!r}: pass a non-negative int, a list of them, or a range like '0-4'")
+    return list(dict.fromkeys(items))
+
+
+def fit(algo: str, dataset: Any = DEFAULT_DATASET, seeds: int | str | Iterable[int] = (0, 1, 2, 3, 4),
+        steps: int | None = None, out: str | Path = DEFAULT_RUNS, *,
+        eval_every: int | None = None, eval_episodes: int | None = None,
+        precision: str | None = None, resume: bool = False, overwrite: bool = False,
+        workers: int | None = None, stack_seeds: bool | None = None, quiet: bool = False,
+        **options: Any) -> FitResult:
+    """Train ``algo`` offline on ``dataset`` (an id, or a loaded Dataset), one run per seed.
+
+    The keywords are ``offbench eval``'s flags (``steps`` is ``--steps``); ``options`` are
+    its ``--set`` agent options (``hidden=(64, 64)``, ``lr=1e-3``, ``log_every=50``), as
+    Python values or strings. Runs are written under ``out`` exactly as the CLI writes
+    them, and every mistake is the CLI's one-line :class:`offbench.errors.OffbenchError`.
+    """
+    from offbench.train import run_seeds
+
+    dataset_id = getattr(dataset, "id", dataset)
+    overrides = dict(options)
+    for key, value in (("num_updates", steps), ("eval_every", eval_every),
+                       ("eval_episodes", eval_episodes), ("precision", precision)):
+        if value is not None:
+            overrides[key] = value
+    summaries = run_seeds(algo, dataset_id, _seed_list(seeds), out, overrides, resume=resume,
+                          overwrite=overwrite, quiet=quiet, workers=workers,
+                          stack_seeds=stack_seeds)
+    return FitResult(algo, str(dataset_id), summaries)
+
+
+def _run_config(run_dir: Path) -> dict[str, Any]:
+    from offbench.train import runs
+
+    for name in (runs.CONFIG, runs.CHECKPOINT):
+        if not (run_dir / name).is_file():
+            raise InvalidInputError(
+                f"{run_dir} holds no {name}: not a run folder (offbench.fit and `offbench "
+                "eval` write one per seed, under <out>/<dataset>/<algo>/seed<k>)")
+    config = runs.read_json(run_dir / runs.CONFIG)
+    if not isinstance(config, dict) or not isinstance(config.get("config"), dict):
+        raise InvalidInputError(f"{run_dir / runs.CONFIG} is not a run's config.json")
+    return config
+
+
+def _dims(record: dict[str, Any]) -> tuple[int, int]:
+    """(obs_dim, num_actions) the agent was built with: recorded, or the env's spaces."""
+    if "obs_dim" in record and "num_actions" in record:
+        return int(record["obs_dim"]), int(record["num_actions"])
+    from offbench.envs import make_env
+
+    data = record["dataset"]
+    env = make_env(data["env_id"], **(data.get("env_kwargs") or {}))
+    try:
+        return math.prod(env.observation_space.shape), int(env.action_space.n)
+    finally:
+        env.close()
+
+
+def load_agent(run_dir: str | Path, device: str = "cpu"):
+    """The agent of a run folder, with the weights of its last checkpoint, ready to ``act``.
+
+    Built from ``config.json`` (algorithm and agent config) and ``checkpoint.pt`` (read
+    as tensors only, so a checkpoint cannot run code); ``device`` replaces the device it
+    trained on. A plugin's algorithm must be installed, as it was for training.
+    """
+    import torch
+
+    from offbench.agents import get_algo, make_config
+    from offbench.train import runs
+
+    run_dir = Path(run_dir)
+    record = _run_config(run_dir)
+    cls = get_algo(record["algo"])
+    trained = record.get("algo_class")
+    if trained and trained != f"{cls.__module__}:{cls.__qualname__}":
+        raise InvalidInputError(
+            f"{run_dir} was trained with {trained}, but algorithm '{record['algo']}' is now "
+            f"{cls.__module__}:{cls.__qualname__}; install the package that trained it")
+    saved = dict(record["config"])
+    if "device" in saved:
+        saved["device"] = device
+    config = make_config(cls, saved)
+    with torch.random.fork_rng(devices=[]):  # building draws initial weights: keep the caller's RNG
+        agent = cls(config, *_dims(record))
+    agent.load_state_dict(runs.load_checkpoint(run_dir / runs.CHECKPOINT)["agent"])
+    return agent
+
+
+def _normalized(mean: float, lo: float | None, hi: float | None) -> float | None:
+    """D4RL's 100 (R - R_min) / (R_max - R_min), as ``Dataset.normalize_score``."""
+    if lo is None or hi is None or hi == lo:
+        return None
+    return 100.0 * (mean - lo) / (hi - lo)
+
+
+def _where(agent_or_run_dir: Any, dataset: Any) -> tuple[Any, tuple, tuple, int]:
+    """(agent, (env id, env kwargs), (ref_min, ref_max), episodes): the dataset's env and
+    references, else the run's; the run's episodes per evaluation (10 for an agent)."""
+    from offbench.envs.evaluate import env_id_of, env_kwargs_of
+
+    agent, env, refs, episodes = agent_or_run_dir, None, (None, None), 10
+    if isinstance(agent_or_run_dir, str | Path):
+        record = _run_config(Path(agent_or_run_dir))
+        data = record["dataset"]
+        agent = load_agent(agent_or_run_dir)
+        env = (data["env_id"], data.get("env_kwargs") or {})
+        refs = (data.get("ref_min_score"), data.get("ref_max_score"))
+        episodes = int((record.get("protocol") or {}).get("eval_episodes", episodes))
+    if dataset is not None:
+        if isinstance(dataset, str):
+            from offbench.data import load_dataset
+
+            dataset = load_dataset(dataset)
+        env = (env_id_of(dataset), env_kwargs_of(dataset))
+        refs = (dataset.ref_min_score, dataset.ref_max_score)
+    if env is None:
+        raise InvalidInputError(
+            "evaluate(agent) needs dataset=ID to know the environment (a run folder knows "
+            "its own)")
+    return agent, env, refs, episodes
+
+
+def evaluate(agent_or_run_dir: Any, episodes: int | None = None, dataset: Any = None,
+             seed: int | None = None) -> dict[str, Any]:
+    """Greedy returns of an agent (or of a run folder's agent) on its dataset's env.
+
+    A run folder knows its environment and reference scores; an agent object needs
+    ``dataset`` (an id or a loaded Dataset), which also overrides a run's. Episode i
+    starts from env seed ``seed + i``. By default ``seed`` and ``episodes`` are those of
+    the run's own evaluations (for an agent: its config's seed, and 10 episodes), so a
+    run folder's final evaluation is reproduced. Returns ``returns``, ``mean_return``
+    and ``normalized``, as ``evals.jsonl`` records them.
+    """
+    import numpy as np
+
+    from offbench.envs.evaluate import eval_seed, make_eval_env
+    from offbench.envs.evaluate import evaluate as rollout
+
+    agent, (env_id, env_kwargs), refs, own_episodes = _where(agent_or_run_dir, dataset)
+    episodes = own_episodes if episodes is None else episodes
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise InvalidInputError(f"episodes must be a positive integer, got {episodes!r}")
+    if seed is None:
+        seed = eval_seed(getattr(getattr(agent, "config", None), "seed", 0))
+    envs = make_eval_env(env_id, episodes, **env_kwargs)
+    try:
+        returns = rollout(agent, envs, seed)
+    finally:
+        envs.close()
+    mean = float(np.mean(returns))  # numpy's pairwise sum, as evals.jsonl's
+    return {"returns": returns, "mean_return": mean, "normalized": _normalized(mean, *refs)}
+
+
+__all__ = ["FitResult", "evaluate", "fit", "load_agent"]
