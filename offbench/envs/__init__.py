@@ -2,8 +2,9 @@
 
 ``register_envs`` is also the target of offbench's ``gymnasium.envs`` entry point, the
 plugin group Gymnasium 0.26-0.29 loaded on ``import gymnasium``. Gymnasium 1.0 removed
-that loader, so on the Gymnasium offbench requires, ``gym.make`` finds these ids after
-``import offbench`` (which imports no torch) or as ``gym.make("offbench:ID")``.
+that loader; an installed offbench's startup hook (``_offbench_gym_hook``, via
+``offbench_gym.pth``) calls ``register_envs`` right after ``import gymnasium`` instead.
+From a source tree without install: ``import offbench`` or ``gym.make("offbench:ID")``.
 """
 
 from __future__ import annotations
