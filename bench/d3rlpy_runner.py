@@ -2,11 +2,16 @@
 
     scratch/d3rlpy-venv/bin/python bench/d3rlpy_runner.py train --data X.npz --algo dqn
     scratch/d3rlpy-venv/bin/python bench/d3rlpy_runner.py eval --episodes 100
+    scratch/d3rlpy-venv/bin/python bench/d3rlpy_runner.py fit --data X.npz --algo dqn \
+        --seeds 0,2,4 --updates 10000 --eval-every 500 --episodes 10 --env CartPole-v1
 
 ``train`` times ``fit`` on the arrays offbench exported (same batch, 2x256 MLP, Adam
 lr 3e-4) and prints one JSON line {"updates_per_s": ...}; ``eval`` times d3rlpy's own
 evaluator (``evaluate_qlearning_with_environment``) on CartPole-v1 and prints
-{"env_steps_per_s": ...}. Standard library + d3rlpy only: offbench is not installed here.
+{"env_steps_per_s": ...}; ``fit`` is a user's whole job for ``bench/e2e.py``: one
+``fit`` per seed, one after another, with an ``EnvironmentEvaluator`` every
+``--eval-every`` steps, and prints {"seeds": [...], "first_update_at": ...}.
+Standard library + d3rlpy only: offbench is not installed here.
 """
 
 from __future__ import annotations
@@ -132,9 +137,39 @@ def evaluate(args) -> dict:
             "episodes": args.episodes, "seconds": seconds}
 
 
+def fit_seeds(args) -> dict:
+    """One full ``fit`` per seed with its evaluations, as a d3rlpy user runs a seed sweep."""
+    import d3rlpy
+    import gymnasium as gym
+
+    dataset = mdp_dataset(args.data)
+    first: list[float] = []  # wall-clock time of the first update, for the fixed cost
+
+    def stamp(*_):
+        if not first:
+            first.append(time.time())
+
+    out = []
+    for seed in (int(s) for s in args.seeds.split(",")):
+        start = time.perf_counter()
+        d3rlpy.seed(seed)
+        model = build(args.algo, args.batch, args.hidden, args.lr, dataset, args.threads)
+        env = gym.make(args.env)
+        env.reset(seed=seed)
+        results = model.fit(
+            dataset, n_steps=args.updates, n_steps_per_epoch=args.eval_every,
+            show_progress=False, logger_adapter=d3rlpy.logging.NoopAdapterFactory(),
+            save_interval=10**9, callback=stamp,
+            evaluators={"environment": d3rlpy.metrics.EnvironmentEvaluator(
+                env, n_trials=args.episodes)})
+        out.append({"seed": seed, "final_return": float(results[-1][1]["environment"]),
+                    "evaluations": len(results), "fit_s": time.perf_counter() - start})
+    return {"algo": args.algo, "seeds": out, "first_update_at": first[0] if first else None}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("mode", choices=("train", "eval"))
+    p.add_argument("mode", choices=("train", "eval", "fit"))
     p.add_argument("--data")
     p.add_argument("--algo", choices=("dqn", "cql"), default="dqn")
     p.add_argument("--updates", type=int, default=1000)
@@ -145,8 +180,12 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--blocks", type=int, default=5, help="timed blocks for the best-block rate")
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seeds", default="0", help="fit: seeds to run one after another")
+    p.add_argument("--eval-every", type=int, default=500, help="fit: steps per epoch")
+    p.add_argument("--env", default="CartPole-v1", help="fit: the env to evaluate on")
     args = p.parse_args()
-    print(json.dumps(train(args) if args.mode == "train" else evaluate(args)), flush=True)
+    modes = {"train": train, "eval": evaluate, "fit": fit_seeds}
+    print(json.dumps(modes[args.mode](args)), flush=True)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -18,8 +19,6 @@ from tests._cli import one_line_error, run
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["--set", "hidden=32,32", "--set", "batch_size=64", "--quiet"]
-
-
 
 
 @pytest.fixture
@@ -110,13 +109,67 @@ def test_unwritable_out_is_one_clear_line(dataset_id, tmp_path):
     assert not list(tmp_path.glob("file/*"))
 
 
-def test_rerun_without_resume_is_refused(dataset_id, tmp_path):
-    args = ["eval", "--algo", "bc", "--dataset", dataset_id, "--seeds", "0", "--steps", "20",
+def test_rerun_of_complete_runs_shows_them_and_an_unfinished_one_names_resume(dataset_id,
+                                                                          tmp_path):
+    args = ["eval", "--algo", "bc", "--dataset", dataset_id, "--seeds", "0-1", "--steps", "20",
             "--eval-every", "20", "--eval-episodes", "1", "--out", str(tmp_path), *FAST]
-    assert run(*args).exit_code == 0
-    one_line_error(run(*args), "already holds a run; pass --resume")
+    first = run(*args)
+    assert first.exit_code == 0, first.output
+    before = (run_path(tmp_path, dataset_id, "bc", 0) / "metrics.jsonl").read_bytes()
+    again = run(*args)
+    assert again.exit_code == 0, again.output
+    text = " ".join(again.output.split())
+    assert "2 of 2 runs were already complete" in text and "add --overwrite" in text
+    assert str(run_path(tmp_path, dataset_id, "bc", 0).parent) in text
+    finals = [json.loads((run_path(tmp_path, dataset_id, "bc", s) / "summary.json")
+                         .read_text())["final_return"] for s in (0, 1)]
+    assert all(f"{f:.1f}" in again.output for f in finals)
+    assert (run_path(tmp_path, dataset_id, "bc", 0) / "metrics.jsonl").read_bytes() == before
+    (run_path(tmp_path, dataset_id, "bc", 1) / "summary.json").unlink()
+    one_line_error(run(*args), "holds an unfinished run (checkpoint at update 20); pass --resume")
     assert run(*args, "--resume").exit_code == 0
     assert run(*args, "--overwrite").exit_code == 0
+    one_line_error(run(*args, "--set", "lr=1e-3"), "already holds a run with other options")
+
+
+def test_sigint_of_a_two_worker_eval_names_the_resume_command_that_finishes_it(dataset_id,
+                                                                               tmp_path):
+    """A real SIGINT after both workers checkpointed; the printed command completes the
+    runs exactly as an uninterrupted eval does."""
+    common = ["--algo", "dql", "--dataset", dataset_id, "--seeds", "0-2", "--steps", "1500",
+              "--eval-every", "50", "--eval-episodes", "1", "--workers", "2", *FAST]
+    cut = tmp_path / "cut"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "offbench.cli", "eval", *common,
+                             "--out", str(cut)], cwd=ROOT, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ckpts = [run_path(cut, dataset_id, "dql", s) / "checkpoint.pt" for s in (0, 2)]
+    deadline = time.monotonic() + 180
+    while not all(c.exists() for c in ckpts) and proc.poll() is None \
+            and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) <= 3, err
+    line = " ".join(err.split())
+    assert str(run_path(cut, dataset_id, "dql", 0).parent) in line, line
+    command = shlex.split(line.split("continue with: ", 1)[1])
+    assert command[:2] == ["offbench", "eval"] and command[-1] == "--resume"
+    assert not any((run_path(cut, dataset_id, "dql", s) / "summary.json").exists()
+                   for s in range(3))
+
+    done = subprocess.run([sys.executable, "-m", "offbench.cli", *command[1:]], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    r = run("eval", *common, "--out", str(tmp_path / "full"))
+    assert r.exit_code == 0, r.output
+    for s in range(3):
+        a, b = (run_path(tmp_path / d, dataset_id, "dql", s) for d in ("cut", "full"))
+        for name in ("metrics.jsonl", "evals.jsonl"):
+            assert (a / name).read_bytes() == (b / name).read_bytes(), (s, name)
+        assert json.loads((a / "summary.json").read_text())["resumed_from"]
 
 
 def test_killed_eval_resumes_to_the_same_final_evaluation(dataset_id, tmp_path):

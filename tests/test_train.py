@@ -38,6 +38,7 @@ def test_run_directory_holds_every_record(cartpole, tmp_path):
     assert config["algo"] == "dql" and config["protocol"]["num_updates"] == 200
     assert config["dataset"]["id"] == cartpole.id and config["dataset"]["env_id"] == "CartPole-v1"
     assert "offbench_version" in config and "git_commit" in config
+    assert config["algo_origin"] is None  # offbench's own agent: its version says it all
     assert config["protocol"]["eval_seed"] == eval_seed(0)
 
     metrics = read_jsonl(run / "metrics.jsonl")

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import statistics
+from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.table import Table
+from rich.text import Text
 
 from offbench.agents import ALGOS, config_options
 from offbench.agents.config import AgentConfig
 from offbench.cli import app
-from offbench.cli._common import console, fail, print_json
+from offbench.cli._common import console, err_console, fail, print_json
 from offbench.train import DEFAULT_DATASET, parse_seeds
 from offbench.train.protocol import RunProtocol
 
@@ -131,10 +133,44 @@ def eval_cmd(
     stack = _on_off("--stack-seeds", stack_seeds)
     from offbench.train import run_seeds
 
-    summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
-                          overwrite=overwrite, quiet=quiet or json_out, workers=workers,
-                          stack_seeds=stack)
+    try:
+        summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
+                              overwrite=overwrite, quiet=quiet or json_out, workers=workers,
+                              stack_seeds=stack)
+    except KeyboardInterrupt:
+        again = ["--algo", algo, "--dataset", dataset, "--seeds", seeds, "--out", out,
+                 *_given(steps=steps, eval_every=eval_every, eval_episodes=eval_episodes,
+                         precision=precision, workers=workers, stack_seeds=stack_seeds),
+                 *[x for pair in set_ or [] for x in ("--set", pair)], "--resume"]
+        _interrupted(algo, dataset, seed_list, out, again)
     _show(algo, summaries, out, json_out)
+
+
+def _given(**flags) -> list[str]:
+    return [x for name, v in flags.items() if v is not None
+            for x in (f"--{name.replace('_', '-')}", str(v))]
+
+
+def _interrupted(algo: str, dataset: str, seeds: list[int], out: str, again: list[str]) -> None:
+    """Ctrl-C: one line naming the resumable runs and the exact command that finishes them."""
+    import shlex
+
+    from offbench.errors import OffbenchError
+    from offbench.train.runs import SUMMARY, resume_point, run_path
+
+    where, points = run_path(out, dataset, algo, 0).parent, []
+    for seed in seeds:
+        run_dir = run_path(out, dataset, algo, seed)
+        try:
+            point = resume_point(run_dir)
+        except OffbenchError:
+            point = None
+        if not (run_dir / SUMMARY).exists():
+            points.append(f"seed{seed} at update {point[0] if point else 0}")
+    err_console.print(Text(
+        f"interrupted: {len(points)} runs resumable in {where} ({', '.join(points)}); "
+        f"continue with: offbench eval {shlex.join(again)}"), soft_wrap=True)
+    raise typer.Exit(130)
 
 
 def _show(algo: str, summaries: list[dict], out: str, json_out: bool) -> None:
@@ -148,20 +184,60 @@ def _show(algo: str, summaries: list[dict], out: str, json_out: bool) -> None:
             "score_note": summaries[0]["score_note"],
         })
         return
-    table = Table(title=f"{algo} on {summaries[0]['dataset_id']}")
-    for col in ("algo", "seed", "final return", "normalized", "updates/s", "stacked",
-                "wall s"):
-        table.add_column(col, justify="left" if col == "algo" else "right", no_wrap=True)
-    for s in summaries:
-        table.add_row(algo, str(s["seed"]), _fmt(s["final_return"]), _fmt(s["final_normalized"]),
-                      _fmt(s["updates_per_s"], ".0f"), str(s.get("stacked_seeds", 1)),
-                      _fmt(s["wall_time_s"]))
-    if len(summaries) > 1:
-        table.add_section()
-        table.add_row("mean ± std", f"n={len(summaries)}", _mean_std(finals),
-                      _mean_std(norms) if norms else "-", "", "", "")
-    console.print(table)
+    kept = [s for s in summaries if s.get("already_complete")]
+    if kept:
+        console.print(Text(
+            f"{len(kept)} of {len(summaries)} runs were already complete in "
+            f"{Path(kept[0]['run_dir']).parent} and were kept, not retrained; to train them "
+            "again add --overwrite."))
+    console.print(_table(algo, summaries, finals, norms))
     if summaries[0]["score_note"]:
         console.print(f"[yellow]{summaries[0]['score_note']}[/] (the dataset has no "
                       "ref_min_score / ref_max_score)")
-    console.print(f"runs written under {out}/")
+    _guide(algo, summaries, out)
+
+
+def _table(algo: str, summaries: list[dict], finals: list[float], norms: list[float]) -> Table:
+    table = Table(title=f"{algo} on {summaries[0]['dataset_id']}, final evaluation of "
+                        f"{len(summaries)} seed(s)")
+    for col in ("seed", "return", "normalized", "seed-updates/s", "stack", "wall s"):
+        table.add_column(col, justify="left" if col == "seed" else "right", no_wrap=True)
+    for s in summaries:
+        table.add_row(str(s["seed"]), _fmt(s["final_return"]), _fmt(s["final_normalized"]),
+                      _fmt(s.get("seed_updates_per_s"), ".0f"), str(s.get("stacked_seeds", 1)),
+                      _fmt(s["wall_time_s"]))
+    if len(summaries) > 1:
+        table.add_section()
+        table.add_row("mean ± std", _mean_std(finals),
+                      _mean_std(norms) if norms else "-", "", "", "")
+    return table
+
+
+def _guide(algo: str, summaries: list[dict], out: str) -> None:
+    """What the numbers mean, where things are, and what to run next."""
+    import json
+
+    from offbench.data.store import dataset_dir
+
+    run_dir = Path(summaries[0]["run_dir"])
+    try:
+        ds = json.loads((run_dir / "config.json").read_text())["dataset"]
+    except (OSError, ValueError, KeyError):
+        ds = {}
+    lines = [f"runs: {run_dir.parent}/seed<k>/ (summary.json, evals.jsonl, metrics.jsonl, "
+             "checkpoint.pt)"]
+    if ds.get("ref_min_score") is not None and summaries[0]["final_normalized"] is not None:
+        lines.append(f"normalized score: 0 = the dataset's random reference (ref_min_score "
+                     f"{ds['ref_min_score']:g}), 100 = its expert reference (ref_max_score "
+                     f"{ds['ref_max_score']:g})")
+    lines.append("seed-updates/s: gradient updates summed over the seeds trained together, "
+                 "per second of training")
+    installed = dataset_dir(summaries[0]["dataset_id"])
+    lines.append(f"dataset {summaries[0]['dataset_id']}: "
+                 f"{installed if installed.exists() else 'built in memory, not installed'}")
+    other = "cql" if algo != "cql" else "iql"
+    lines += ["next:", f"  offbench compare --algos {algo},{other} --runs {out}   "
+              f"(after `offbench eval --algo {other} --out {out}`)",
+              f"  offbench leaderboard build --runs {out} --out {out}-leaderboard"]
+    for line in lines:
+        console.print(Text(line), soft_wrap=True)

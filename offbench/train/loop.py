@@ -13,14 +13,13 @@ together and in which process is :mod:`offbench.train.seeds`.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import torch
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from offbench.agents import get_algo
 from offbench.agents.base import Transitions
@@ -34,6 +33,7 @@ from offbench.envs.evaluate import (
     make_eval_env,
 )
 from offbench.errors import OffbenchError
+from offbench.train import progress
 from offbench.train.precision import autocast, check_supported
 from offbench.train.protocol import RunProtocol
 from offbench.train.runs import RunGroup, provenance
@@ -67,52 +67,108 @@ def train(algo: str, dataset, config, run_dir: str | Path, protocol: RunProtocol
 
 def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
                   protocol: RunProtocol | None = None, *, resume: bool = False,
-                  overwrite: bool = False, quiet: bool = False, lock: bool = True
-                  ) -> list[dict[str, Any]]:
+                  overwrite: bool = False, quiet: bool = False, lock: bool = True,
+                  stop: int | None = None, report: progress.Reporter | None = None,
+                  continuing: bool = False) -> list[dict[str, Any]]:
     """:func:`train` for several seeds as one stacked model; one run folder each.
 
     ``configs`` differ only in ``seed``; when resuming, every run must stand at the same
     checkpoint (``run_seeds`` groups them so). ``lock=False``: the caller holds the locks.
+    ``stop``: end at that update (an ``eval_every`` multiple) with a checkpoint and no
+    summary, returning ``[]``; a later call with ``resume`` and ``continuing`` goes on from
+    it as one session (a seed cut between two workers). ``report``: progress events
+    (:mod:`offbench.train.progress`); by default one bar on a terminal unless ``quiet``.
     """
     agent_cls = get_algo(algo) if isinstance(algo, str) else algo
     protocol = protocol or RunProtocol.of_config(configs[0])
+    if stop is not None and stop % protocol.eval_every and stop != protocol.num_updates:
+        raise ValueError(f"stop={stop}: a piece ends at a checkpoint (every "
+                         f"{protocol.eval_every} updates)")
     check_trainable(dataset)
-    env_id, started = env_id_of(dataset), time.perf_counter()
+    env_id = env_id_of(dataset)
     group = RunGroup(algo, configs, run_dirs, protocol, resume=resume, overwrite=overwrite,
-                     lock=lock)
-    with group:
+                     lock=lock, continuing=continuing)
+    with group, _own_display(report, quiet, group, stop) as report:
         if group.complete:
             return group.summaries()
-        config = configs[0]
-        device = getattr(config, "device", "cpu")
-        check_supported(protocol.precision, device)
-        torch.set_num_threads(max(1, int(getattr(config, "threads", 1))))
-        # Adam's second moments turn denormal after a few hundred updates and slow its
-        # kernels ~10x on CPU; flushing them to zero changes no result that matters.
-        torch.set_flush_denormal(True)
-        torch.manual_seed(config.seed)
-        data = Transitions.from_dataset(dataset, device)
-        stack = stacked_agent(agent_cls, configs, data.obs.shape[1], dataset.num_actions)
-        generators = [torch.Generator(device=device).manual_seed(c.seed) for c in configs]
-        if group.resumed:
-            stack.load_seed_states(group.restore(generators))
-        else:
+        stack, data, generators = _build(agent_cls, dataset, group)
+        if not group.resumed:
             group.begin([provenance(algo, agent_cls, c, protocol, dataset, env_id)
                          for c in configs])
-            _pretrain(stack.agent, data, generators, group)
+            _pretrain(stack.agent, data, generators, group, report)
         envs = make_eval_env(env_id, protocol.eval_episodes * len(configs),
                               **env_kwargs_of(dataset))
         try:
-            _optimise(stack, data, generators, group, envs, dataset, quiet)
+            report({"state": "training"})
+            _optimise(stack, data, generators, group, envs, dataset, stop, report)
         finally:
             envs.close()
-        return group.finish(dataset, time.perf_counter() - started)
+        if stop is not None and stop < protocol.num_updates:
+            return []
+        return group.finish(dataset)
 
 
-def _pretrain(agent, data: Transitions, generators: list, group: RunGroup) -> None:
+def _build(agent_cls, dataset, group: RunGroup):
+    """The stacked agent, the dataset's tensors and the batch RNGs, restored if resumed."""
+    config, configs = group.configs[0], group.configs
+    device = getattr(config, "device", "cpu")
+    check_supported(group.protocol.precision, device)
+    torch.set_num_threads(max(1, int(getattr(config, "threads", 1))))
+    # Adam's second moments turn denormal after a few hundred updates and slow its
+    # kernels ~10x on CPU; flushing them to zero changes no result that matters.
+    torch.set_flush_denormal(True)
+    torch.manual_seed(config.seed)
+    skip_dynamo_import()
+    data = Transitions.from_dataset(dataset, device)
+    stack = stacked_agent(agent_cls, configs, data.obs.shape[1], dataset.num_actions)
+    generators = [torch.Generator(device=device).manual_seed(c.seed) for c in configs]
+    if group.resumed:
+        stack.load_seed_states(group.restore(generators))
+    return stack, data, generators
+
+
+def skip_dynamo_import() -> None:
+    """Spare each trainer the ~3 s import of ``torch._dynamo`` that an optimizer's first
+    ``add_param_group`` / ``state_dict`` call triggers only to wrap itself in
+    ``torch._dynamo.disable``. offbench never compiles, so that wrapper changes nothing:
+    this pre-fills the cache those methods look up (``fn.__dynamo_disable``) with the plain
+    function. Torch versions with another wrapper are left alone."""
+    probe = getattr(torch, "_disable_dynamo", None)
+    if probe is None or "torch._dynamo" in sys.modules:
+        return
+    code = getattr(probe(lambda: None), "__code__", None)
+    for value in vars(torch.optim.Optimizer).values():
+        fn = getattr(value, "__wrapped__", None)
+        if fn is not None and getattr(value, "__code__", None) is code:
+            fn.__dynamo_disable = fn
+
+
+class _own_display:  # noqa: N801 - used like a function, as a context manager
+    """The caller's reporter, or (alone, on a terminal) a one-row display of its own."""
+
+    def __init__(self, report, quiet: bool, group: RunGroup, stop: int | None) -> None:
+        self.report, self.display = report, None
+        if report is None:
+            seeds = ",".join(str(c.seed) for c in group.configs)
+            total = ((stop or group.protocol.num_updates) - group.start) * len(group.configs)
+            self.display = progress.Display([f"{group.algo} seeds {seeds}"], [total], quiet)
+
+    def __enter__(self) -> progress.Reporter:
+        if self.display is None:
+            return self.report
+        self.display.__enter__()
+        return self.display.reporter(0)
+
+    def __exit__(self, *exc) -> None:
+        if self.display is not None:
+            self.display.__exit__(*exc)
+
+
+def _pretrain(agent, data: Transitions, generators: list, group: RunGroup, report) -> None:
     pretrain = getattr(agent, "pretrain", None)
     if not callable(pretrain):
         return
+    report({"state": "pretraining"})
     t = time.perf_counter()
     with autocast(group.protocol.precision, agent.config.device):
         metrics = pretrain(data, generators) or {}
@@ -121,37 +177,34 @@ def _pretrain(agent, data: Transitions, generators: list, group: RunGroup) -> No
 
 
 def _optimise(stack, data: Transitions, generators: list, group: RunGroup, envs, dataset,
-              quiet: bool) -> None:
-    """Updates from the group's start to the protocol's end, with logs, evals, checkpoints."""
+              stop: int | None, report) -> None:
+    """Updates from the group's start to ``stop`` (the protocol's end by default), with
+    logs, evaluations and checkpoints."""
     protocol, agent, n = group.protocol, stack.agent, group.protocol.num_updates
     seeds = [eval_seed(c.seed) for c in group.configs]
     batch_size = group.configs[0].batch_size
     precision, device = protocol.precision, group.configs[0].device
     sums: dict[str, Any] = {}
-    with _progress(quiet) as bar:
-        task = bar.add_task(f"{group.algo} seeds {','.join(str(c.seed) for c in group.configs)}",
-                            total=n, completed=group.start, ups="-", last_eval="-")
-        tick, tick_u = time.perf_counter(), group.start
-        for u in range(group.start + 1, n + 1):
-            with autocast(precision, device):
-                metrics = agent.update(data.sample(batch_size, generators))
-            for k, v in metrics.items():
-                sums[k] = sums[k] + v if k in sums else v
-            is_eval = u % protocol.eval_every == 0 or u == n
-            if not (is_eval or u % protocol.log_every == 0):
-                continue
-            group.log(u, _records(sums, u - tick_u, len(generators)))
-            sums, now = {}, time.perf_counter()
-            group.times["train"] += now - tick
-            fields = {"ups": f"{(u - tick_u) / max(now - tick, 1e-9):.0f}"}
-            if is_eval:
-                means = group.record_eval(u, evaluate_stacked(agent, envs, seeds),
-                                          dataset.normalize_score)
-                group.times["eval"] += time.perf_counter() - now
-                group.checkpoint(u, stack.seed_states(), generators)
-                fields["last_eval"] = "/".join(f"{m:.1f}" for m in means)
-            bar.update(task, completed=u, **fields)
-            tick, tick_u = time.perf_counter(), u
+    tick, tick_u = time.perf_counter(), group.start
+    for u in range(group.start + 1, (stop or n) + 1):
+        with autocast(precision, device):
+            metrics = agent.update(data.sample(batch_size, generators))
+        for k, v in metrics.items():
+            sums[k] = sums[k] + v if k in sums else v
+        is_eval = u % protocol.eval_every == 0 or u == n
+        if not (is_eval or u % protocol.log_every == 0):
+            continue
+        group.log(u, _records(sums, u - tick_u, len(generators)))
+        sums, now = {}, time.perf_counter()
+        group.times["train"] += now - tick
+        means = None
+        if is_eval:
+            means = group.record_eval(u, evaluate_stacked(agent, envs, seeds),
+                                      dataset.normalize_score)
+            group.times["eval"] += time.perf_counter() - now
+            group.checkpoint(u, stack.seed_states(), generators)
+        report({"updates": u - tick_u, "seeds": len(generators), "last_eval": means})
+        tick, tick_u = time.perf_counter(), u
 
 
 def _records(sums: dict[str, Any], count: int, size: int) -> list[dict[str, float]]:
@@ -161,12 +214,3 @@ def _records(sums: dict[str, Any], count: int, size: int) -> list[dict[str, floa
     table = (torch.stack([torch.as_tensor(v).double().reshape(size) for v in sums.values()])
              / count).tolist()
     return [{k: row[i] for k, row in zip(sums, table, strict=True)} for i in range(size)]
-
-
-def _progress(quiet: bool) -> Progress:
-    console = Console(stderr=True)
-    return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("{task.fields[ups]} upd/s"), TextColumn("eval {task.fields[last_eval]}"),
-        TimeElapsedColumn(), console=console, disable=quiet or not console.is_terminal,
-    )

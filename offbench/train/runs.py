@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import os
 import subprocess
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -145,6 +147,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return ckpt
 
 
+@functools.lru_cache(maxsize=1)
 def git_commit() -> str | None:
     """The commit of the offbench source tree, with ``-dirty`` if it has local changes."""
     root = Path(__file__).resolve().parents[2]
@@ -187,6 +190,31 @@ def resume_point(run_dir: Path) -> tuple[int, bool] | None:
     return load_checkpoint(run_dir / CHECKPOINT)["update"], (run_dir / SUMMARY).exists()
 
 
+def standing(algo: str, config: Any, protocol: Any, run_dir: Path) -> tuple[str, int]:
+    """Where a folder stands for a plain ``offbench eval`` (no --resume, no --overwrite):
+    ("empty", 0), ("complete", n) for a finished run with the same options, else refused
+    with the flag that continues or replaces it. Reads only."""
+    if not any((run_dir / name).exists() for name in RUN_FILES):
+        return "empty", 0
+    update = None
+    if (run_dir / CHECKPOINT).exists():
+        ckpt = load_checkpoint(run_dir / CHECKPOINT)
+        update = ckpt["update"]
+        try:
+            RunGroup(algo, [config], [run_dir], protocol)._check_resumable(
+                ckpt, config, run_dir / CHECKPOINT)
+        except BadProtocolError:
+            raise OffbenchError(
+                f"{run_dir} already holds a run with other options; pass --overwrite to "
+                "replace it, or another --out") from None
+        if update == protocol.num_updates and (run_dir / SUMMARY).exists():
+            return "complete", update
+    at = f"checkpoint at update {update}" if update is not None else "no checkpoint yet"
+    raise OffbenchError(
+        f"{run_dir} holds an unfinished run ({at}); pass --resume to continue it, "
+        "--overwrite to start it again, or another --out")
+
+
 def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
                env_id: str) -> dict[str, Any]:
     """What ``config.json`` records: the agent config and the run protocol, kept apart."""
@@ -195,11 +223,13 @@ def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
     import gymnasium as gym
 
     from offbench._version import __version__
+    from offbench.agents.registry import algo_origin
     from offbench.envs.evaluate import env_kwargs_of, eval_seed
 
     return {
         "algo": algo,
         "algo_class": f"{agent_cls.__module__}:{agent_cls.__qualname__}",
+        "algo_origin": algo_origin(agent_cls),
         "config": dataclasses.asdict(config),
         "dataset": {
             "id": dataset.id, "sha256": dataset.sha256, "env_id": env_id,
@@ -232,8 +262,13 @@ class RunGroup:
     """
 
     def __init__(self, algo: str, configs: list[Any], run_dirs: list[str | Path], protocol,
-                 *, resume: bool = False, overwrite: bool = False, lock: bool = True) -> None:
+                 *, resume: bool = False, overwrite: bool = False, lock: bool = True,
+                 continuing: bool = False) -> None:
         self.algo, self.configs, self.protocol = algo, configs, protocol
+        # continuing: the checkpoint ends another process's piece of this same session.
+        self.continuing = continuing
+        self.resumed_from: int | None = None
+        self._session = (time.perf_counter(), 0.0)  # (this piece's start, earlier pieces' s)
         self.dirs = [Path(d) for d in run_dirs]
         self.resume, self.overwrite, self.lock = resume, overwrite, lock
         self.ckpts: list[dict[str, Any]] | None = None
@@ -302,6 +337,10 @@ class RunGroup:
         self.times = {"train": float(first["train_time_s"]), "eval": float(first["eval_time_s"]),
                       "pretrain": float(first.get("pretrain_time_s", 0.0))}
         self.bests = [c.get("best") for c in ckpts]
+        self.resumed_from = update or None
+        if self.continuing:
+            self.resumed_from = first.get("resumed_from")
+            self._session = (self._session[0], float(first.get("session_s", 0.0)))
 
     def _check_resumable(self, ckpt: dict, config: Any, path: Path) -> None:
         if ckpt["algo"] != self.algo:
@@ -369,7 +408,13 @@ class RunGroup:
                 "torch_rng": torch.get_rng_state(), "train_time_s": self.times["train"],
                 "eval_time_s": self.times["eval"], "pretrain_time_s": self.times["pretrain"],
                 "best": self.bests[k], "stack_size": len(self.configs),
+                "resumed_from": self.resumed_from, "session_s": self.session_s(),
             })
+
+    def session_s(self) -> float:
+        """Wall time of this `offbench eval` session so far, over every piece of it."""
+        started, before = self._session
+        return before + time.perf_counter() - started
 
     def restore(self, generators: list[torch.Generator]) -> list[dict[str, Any]]:
         """Set the RNGs from the checkpoints; returns each seed's agent state."""
@@ -381,7 +426,7 @@ class RunGroup:
     def summaries(self) -> list[dict[str, Any]]:
         return [read_json(d / SUMMARY) for d in self.dirs]
 
-    def finish(self, dataset, session_s: float) -> list[dict[str, Any]]:
+    def finish(self, dataset) -> list[dict[str, Any]]:
         """Write each seed's ``summary.json`` (last: a run without it is incomplete)."""
         out, n, t = [], self.protocol.num_updates, self.times
         ups = n / t["train"] if t["train"] > 0 else None
@@ -402,7 +447,7 @@ class RunGroup:
                 "seed_updates_per_s": None if ups is None else ups * len(self.configs),
                 "train_time_s": t["train"], "eval_time_s": t["eval"],
                 "pretrain_time_s": t["pretrain"], "wall_time_s": sum(t.values()),
-                "session_wall_time_s": session_s, "resumed_from": self.start or None,
+                "session_wall_time_s": self.session_s(), "resumed_from": self.resumed_from,
             }
             write_json(run_dir / SUMMARY, summary)
             out.append(summary)

@@ -1,25 +1,32 @@
 """`offbench eval --seeds`: which seeds train together, in which process.
 
-Seeds are spread over worker processes and, within a worker, stacked into one model
-when the agent can stack. A seed's numbers do not depend on either choice, so the
-defaults may follow the machine's cores. Workers die with their parent.
+The seeds' updates are shared out evenly over the trainers (the parent itself and
+worker processes forked from it, one torch thread each), cutting one seed at a
+checkpoint between two of them when an even share needs it (:func:`plan_pieces`).
+Within a trainer, pieces with the same start and stop are stacked into one model when
+the agent can stack. A seed's numbers do not depend on the plan, so the defaults may
+follow the machine's cores. Workers die with their parent; the parent shows one live
+progress display fed by them (:mod:`offbench.train.progress`).
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import os
+import signal
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from offbench.agents import get_algo, spec
-from offbench.errors import InvalidInputError
-from offbench.train import runs
+from offbench.errors import InvalidInputError, OffbenchError
+from offbench.train import progress, runs
 from offbench.train.protocol import RunProtocol, check_memory, check_seed_count
 
-# Below this many seed-updates a worker's start-up (importing torch, ~2-3 s) costs more
-# than a second core saves, so small runs stay in one process.
-WORKER_MIN_SEED_UPDATES = 20_000
+# Below this many seed-updates a second core saves less than a forked worker's start-up
+# (~0.3 s: it inherits the imports and the dataset), so small runs stay in one process.
+WORKER_MIN_SEED_UPDATES = 4_000
 _PR_SET_PDEATHSIG = 1
 
 
@@ -52,39 +59,122 @@ def plan_workers(num_seeds: int, num_updates: int, can_stack: bool,
     return max(1, min(workers, num_seeds)), stack_seeds
 
 
-def _groups(paths: dict[int, Path], stack: bool, resume: bool) -> list[list[int]]:
-    """Stacks of seeds standing at the same checkpoint (or all fresh); one seed each if not."""
-    groups: dict[Any, list[int]] = {}
-    for seed, path in paths.items():
-        key: Any = seed
-        if stack:
-            key = (resume and runs.resume_point(path)) or "fresh"
-        groups.setdefault(key, []).append(seed)
+class Piece(NamedTuple):
+    """Updates ``start`` to ``stop`` of one seed's run, trained in one go."""
+
+    seed: int
+    start: int
+    stop: int
+
+
+def plan_pieces(starts: dict[int, int], num_updates: int, eval_every: int, workers: int
+                ) -> list[list[Piece]]:
+    """Each worker's pieces, in the order it trains them ("cut the tape").
+
+    ``starts``: each seed's first update (its checkpoint when resuming, else 0). The
+    seeds' remaining updates are laid end to end and cut into ``workers`` equal shares,
+    each cut moved to the nearest checkpoint (``eval_every`` multiple) or seed boundary,
+    so shares differ by at most about one checkpoint interval. A seed cut between two
+    workers is a head piece, trained FIRST by its worker, and a tail piece, trained LAST
+    by the next worker, which resumes from the head's checkpoint at the cut.
+    """
+    offsets, pos = {}, 0
+    for seed, start in starts.items():
+        offsets[seed], pos = pos, pos + num_updates - start
+    grid = sorted({pos, *offsets.values(), *(
+        offsets[s] + k - st for s, st in starts.items()
+        for k in range((st // eval_every + 1) * eval_every, num_updates, eval_every))})
+    cuts = [0, *(_nearest(grid, w * pos / workers) for w in range(1, workers)), pos]
+    shares = []
+    for w in range(workers):
+        lo, hi, last = cuts[w], cuts[w + 1], w == workers - 1
+        pieces = [Piece(s, st + max(lo, offsets[s]) - offsets[s],
+                        st + min(hi, offsets[s] + num_updates - st) - offsets[s])
+                  for s, st in starts.items()
+                  if _overlaps(lo, hi, offsets[s], num_updates - st, last)]
+        shares.append(sorted(pieces, key=lambda p: _order(p, starts, num_updates)))
+    return shares
+
+
+def _nearest(grid: list[int], target: float) -> int:
+    i = bisect.bisect_left(grid, target)
+    return min(grid[max(i - 1, 0):i + 1], key=lambda g: (abs(g - target), g))
+
+
+def _overlaps(lo: int, hi: int, offset: int, length: int, last: bool) -> bool:
+    if length == 0:  # checkpointed at the end, no summary yet: still to finish somewhere
+        return lo <= offset < hi or (last and offset == hi)
+    return max(lo, offset) < min(hi, offset + length)
+
+
+def _order(piece: Piece, starts: dict[int, int], num_updates: int) -> int:
+    """Head pieces first (another worker waits on them), tail pieces last."""
+    if piece.stop < num_updates:
+        return 0
+    return 2 if piece.start > starts[piece.seed] else 1
+
+
+def stack_groups(pieces: list[Piece], stack: bool) -> list[list[Piece]]:
+    """Pieces with the same start and stop train as one stack (in plan order)."""
+    groups: dict[Any, list[Piece]] = {}
+    for piece in pieces:
+        groups.setdefault((piece.start, piece.stop) if stack else piece, []).append(piece)
     return list(groups.values())
 
 
-def _train_seeds(algo: str, dataset, config, protocol: RunProtocol, seeds: list[int], out, *,
-                 stack_seeds: bool, resume: bool, overwrite: bool, quiet: bool
-                 ) -> list[dict[str, Any]]:
-    """This process's seeds; the caller holds their folders' locks."""
+@dataclasses.dataclass
+class _Job:
+    """What every trainer of one ``offbench eval`` shares (pickled for spawned workers)."""
+
+    algo: str
+    dataset: Any
+    config: Any
+    protocol: RunProtocol
+    out: Any
+    stack: bool
+    resume: bool
+    cuts: dict  # (seed, update) -> Event set once the head piece's checkpoint is there
+
+    def path(self, seed: int) -> Path:
+        return runs.run_path(self.out, self.dataset.id, self.algo, seed)
+
+
+def _run_share(job: _Job, pieces: list[Piece], report, check) -> list[dict[str, Any]]:
+    """Train one worker's pieces in order; returns the summaries of the seeds it ends.
+
+    ``check`` raises (or exits) when the share must stop: another trainer failed or the
+    parent died. A tail piece waits for its head's checkpoint, checking meanwhile.
+    """
     from offbench.train.loop import train_stacked
 
-    paths = {s: runs.run_path(out, dataset.id, algo, s) for s in seeds}
-    summaries = {}
-    for group in _groups(paths, stack_seeds, resume):
-        configs = [dataclasses.replace(config, seed=s) for s in group]
-        results = train_stacked(algo, dataset, configs, [paths[s] for s in group], protocol,
-                                resume=resume, overwrite=overwrite, quiet=quiet, lock=False)
-        for s, summary in zip(group, results, strict=True):
-            summaries[s] = {**summary, "run_dir": str(paths[s])}
-    return [summaries[s] for s in seeds]
+    summaries = []
+    for group in stack_groups(pieces, job.stack):
+        first = group[0]
+        continuing = (first.seed, first.start) in job.cuts
+        if continuing:
+            report({"state": "waiting"})
+            for p in group:
+                while not job.cuts[(p.seed, p.start)].wait(0.2):
+                    check()
+        configs = [dataclasses.replace(job.config, seed=p.seed) for p in group]
+        results = train_stacked(job.algo, job.dataset, configs, [job.path(p.seed) for p in group],
+                                job.protocol, resume=job.resume or continuing, quiet=True,
+                                lock=False, stop=first.stop, report=report,
+                                continuing=continuing)
+        for p in group:
+            if (p.seed, p.stop) in job.cuts:
+                job.cuts[(p.seed, p.stop)].set()
+        summaries += [{**s, "run_dir": str(job.path(s["seed"]))} for s in results]
+    report({"state": "done"})
+    return summaries
 
 
 def _worker_init(parent: int) -> None:
-    """Die with the parent: a SIGKILLed ``offbench eval`` must not leave trainers behind."""
+    """Die with the parent: a SIGKILLed ``offbench eval`` must not leave trainers behind.
+    Ctrl-C reaches the whole process group; the parent alone answers it (it stops us)."""
     import ctypes
-    import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
@@ -95,12 +185,184 @@ def _worker_init(parent: int) -> None:
         os._exit(1)
 
 
-def _worker(algo: str, dataset_id: str, config, protocol, seeds: list[int], out,
-            kwargs: dict) -> list[dict[str, Any]]:
-    from offbench.data import load_dataset
+def _orphan_check(parent: int) -> None:
+    if os.getppid() != parent:
+        os._exit(1)
 
-    return _train_seeds(algo, load_dataset(dataset_id), config, protocol, seeds, out,
-                        **kwargs)
+
+def _worker(job: _Job, pieces: list[Piece], row: int, queue, parent: int) -> None:
+    import pickle
+    import traceback
+
+    _worker_init(parent)
+    try:
+        summaries = _run_share(job, pieces, progress.QueueReporter(queue, row),
+                               lambda: _orphan_check(parent))
+        queue.put(("done", row, summaries))
+    except BaseException as exc:  # noqa: BLE001 - every failure goes to the parent
+        if not isinstance(exc, OffbenchError):
+            exc = OffbenchError(f"worker {row} failed:\n{traceback.format_exc()}")
+        try:
+            pickle.dumps(exc)
+        except Exception:  # noqa: BLE001 - an unpicklable error still reaches the parent
+            exc = OffbenchError(str(exc))
+        queue.put(("error", row, exc))
+
+
+class _Collector:
+    """The parent's listener: progress into the display, results and failures from the
+    workers (a worker that dies without a word is a failure too)."""
+
+    def __init__(self, queue, procs: dict[int, Any], display: progress.Display) -> None:
+        import threading
+
+        self.queue, self.procs, self.display = queue, procs, display
+        self.results: dict[int, list] = {}
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _loop(self) -> None:
+        import queue as queues
+
+        while not self._stop.is_set() and self.error is None and \
+                len(self.results) < len(self.procs):
+            try:
+                kind, row, payload = self.queue.get(timeout=0.2)
+            except queues.Empty:
+                self._check_alive()
+                continue
+            if kind == "progress":
+                self.display.handle(row, payload)
+            elif kind == "done":
+                self.results[row] = payload
+            else:
+                self.error = payload
+
+    def _check_alive(self) -> None:
+        for row, proc in self.procs.items():
+            if row not in self.results and proc.exitcode is not None:
+                self.error = OffbenchError(f"worker {row} stopped (exit code {proc.exitcode}) "
+                                           "before finishing; rerun with --resume")
+
+    def check(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+    def wait(self) -> dict[int, list]:
+        self._thread.join()
+        self.check()
+        return self.results
+
+    def close(self) -> None:
+        self._stop.set()
+        for proc in self.procs.values():
+            if proc.is_alive():
+                proc.terminate()
+        for proc in self.procs.values():
+            proc.join(5)
+        self._thread.join(5)
+
+
+def _label(pieces: list[Piece], num_updates: int, starts: dict[int, int]) -> str:
+    def one(p: Piece) -> str:
+        cut = [f"{p.start}" if p.start > starts[p.seed] else "",
+               f"{p.stop}" if p.stop < num_updates else ""]
+        return f"{p.seed}[{cut[0]}:{cut[1]}]" if any(cut) else str(p.seed)
+
+    return "seeds " + ",".join(one(p) for p in pieces)
+
+
+def _start_method() -> str:
+    """fork where it is safe (Linux): a worker inherits the imported modules and the loaded
+    dataset instead of importing and loading them again (~3-5 s each)."""
+    import multiprocessing
+
+    return "fork" if sys.platform == "linux" and "fork" in \
+        multiprocessing.get_all_start_methods() else "spawn"
+
+
+def _train_shares(job: _Job, shares: list[list[Piece]], starts: dict[int, int],
+                  quiet: bool) -> list[dict[str, Any]]:
+    """The parent trains the first share and workers the others, under one display."""
+    import multiprocessing
+
+    n = job.protocol.num_updates
+    labels = [f"w{i} {_label(sh, n, starts)}" for i, sh in enumerate(shares)]
+    totals = [sum(p.stop - p.start for p in sh) for sh in shares]
+    if len(shares) == 1:
+        with progress.Display(labels, totals, quiet) as display:
+            return _run_share(job, shares[0], display.reporter(0), lambda: None)
+    ctx = multiprocessing.get_context(_start_method())
+    job = dataclasses.replace(job, cuts={k: ctx.Event() for k in job.cuts})
+    queue = ctx.Queue()
+    procs = {row: ctx.Process(target=_worker, args=(job, shares[row], row, queue, os.getpid()),
+                              daemon=True) for row in range(1, len(shares))}
+    _before_fork()
+    for proc in procs.values():  # before any thread of ours starts: a fork copies only one
+        proc.start()
+    display = progress.Display(labels, totals, quiet)
+    collector = _Collector(queue, procs, display)
+    try:
+        with display:
+            collector.start()
+            mine = _run_share(job, shares[0], _checked(display.reporter(0), collector),
+                              collector.check)
+            results = collector.wait()
+    finally:
+        collector.close()
+    return mine + [s for row in sorted(results) for s in results[row]]
+
+
+def _checked(report: progress.Reporter, collector: _Collector) -> progress.Reporter:
+    """The parent's reporter, which also stops its share at the next log point once a
+    worker has failed (the files are consistent there)."""
+    def checked(event: dict[str, Any]) -> None:
+        report(event)
+        collector.check()
+
+    return checked
+
+
+def _before_fork() -> None:
+    """A child forked from a parent whose torch ran a parallel op may hang in OpenMP: set
+    one thread first. The children inherit the spared torch._dynamo import."""
+    import torch
+
+    from offbench.train.loop import skip_dynamo_import
+
+    torch.set_num_threads(1)
+    skip_dynamo_import()
+
+
+def _standings(job: _Job, seeds: list[int], resume: bool, overwrite: bool
+               ) -> tuple[dict[int, int], dict[int, dict]]:
+    """(first update of each seed still to train, summaries of complete runs kept).
+
+    Applies --resume / --overwrite here, in the parent, before any worker starts: every
+    refusal comes before the first update, and a tail piece never sees a stale file.
+    """
+    from offbench.train.runs import RunGroup
+
+    starts, done = {}, {}
+    for seed in seeds:
+        config, path = dataclasses.replace(job.config, seed=seed), job.path(seed)
+        if resume or overwrite:
+            with RunGroup(job.algo, [config], [path], job.protocol, resume=resume,
+                          overwrite=overwrite, lock=False) as group:
+                if group.complete:
+                    done[seed] = {**group.summaries()[0], "run_dir": str(path)}
+                else:
+                    starts[seed] = group.start
+        elif runs.standing(job.algo, config, job.protocol, path)[0] == "complete":
+            done[seed] = {**runs.read_json(path / runs.SUMMARY), "run_dir": str(path),
+                          "already_complete": True}
+        else:
+            starts[seed] = 0
+    return starts, done
 
 
 def run_seeds(
@@ -122,7 +384,7 @@ def run_seeds(
     ``overrides`` may hold the protocol's keys (``num_updates``, ``eval_every``, ...) when
     no ``protocol`` is given. Everything a user can get wrong (algo, options, bounds, out,
     dataset, a folder in use) is checked before the first update. Returns each seed's
-    summary with ``run_dir``.
+    summary with ``run_dir``; a plain rerun keeps complete runs (``already_complete``).
     """
     from offbench.agents import make_config
     from offbench.data import catalog_entries, load_dataset
@@ -132,34 +394,38 @@ def run_seeds(
     check_seed_count(seeds)
     split, agent_over = RunProtocol.split(overrides)
     protocol = protocol or split
-    agent_cls = get_algo(algo)
-    config = protocol.apply_to(make_config(agent_cls, agent_over))
+    config = protocol.apply_to(make_config(get_algo(algo), agent_over))
     check_supported(protocol.precision, getattr(config, "device", "cpu"))
     runs.ensure_writable(out)
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
     check_trainable(dataset)
-    n_workers, stack = plan_workers(len(seeds), protocol.num_updates, spec(algo).stackable,
-                                    workers, stack_seeds)
+    job = _Job(algo, dataset, config, protocol, out, False, resume, {})
+    _check_memory(job, len(seeds), workers, stack_seeds)
+    with runs.locked([job.path(s) for s in seeds]):
+        starts, done = _standings(job, seeds, resume, overwrite)
+        if starts:
+            shares = _plan(job, starts, workers, stack_seeds)
+            job.cuts = {(p.seed, p.stop): None for sh in shares for p in sh
+                        if p.stop < protocol.num_updates}
+            done.update({s["seed"]: s for s in _train_shares(job, shares, starts, quiet)})
+    return [done[s] for s in seeds]
+
+
+def _plan(job: _Job, starts: dict[int, int], workers: int | None,
+          stack_seeds: bool | None) -> list[list[Piece]]:
+    protocol = job.protocol
+    n_workers, job.stack = plan_workers(len(starts), protocol.num_updates,
+                                        spec(job.algo).stackable, workers, stack_seeds)
+    return plan_pieces(starts, protocol.num_updates, protocol.eval_every, n_workers)
+
+
+def _check_memory(job: _Job, num_seeds: int, workers: int | None,
+                  stack_seeds: bool | None) -> None:
+    """Before any folder: the largest stack a plan may build is a worker's share of the
+    seeds plus a cut seed's piece."""
+    dataset = job.dataset
+    n_workers, stack = plan_workers(num_seeds, job.protocol.num_updates,
+                                    spec(job.algo).stackable, workers, stack_seeds)
     obs_dim = int(dataset.observations.reshape(len(dataset), -1).shape[1])
-    check_memory(config, obs_dim, dataset.num_actions, len(dataset),
-                 -(-len(seeds) // n_workers) if stack else 1)
-    kwargs = {"stack_seeds": stack, "resume": resume, "overwrite": overwrite, "quiet": quiet}
-    with runs.locked([runs.run_path(out, dataset.id, algo, s) for s in seeds]):
-        if n_workers == 1:
-            return _train_seeds(algo, dataset, config, protocol, seeds, out, **kwargs)
-        return _in_workers(algo, dataset.id, config, protocol, seeds, out, n_workers, kwargs)
-
-
-def _in_workers(algo, dataset_id, config, protocol, seeds, out, n_workers, kwargs):
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    chunks = [seeds[i::n_workers] for i in range(n_workers)]
-    kwargs = {**kwargs, "quiet": True}  # several bars from several processes would interleave
-    # spawn, not fork: a forked child inherits torch's thread pools in an unknown state.
-    with ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init, initargs=(os.getpid(),)) as ex:
-        futures = [ex.submit(_worker, algo, dataset_id, config, protocol, chunk, out, kwargs)
-                   for chunk in chunks]
-        by_seed = {s["seed"]: s for fut in futures for s in fut.result()}
-    return [by_seed[s] for s in seeds]
+    check_memory(job.config, obs_dim, dataset.num_actions, len(dataset),
+                 min(num_seeds, -(-num_seeds // n_workers) + 1) if stack else 1)

@@ -82,8 +82,8 @@ def test_sigkilled_eval_takes_its_workers_with_it(dataset_id, tmp_path):
     proc = _popen(args)
     ckpts = [run_path(out, dataset_id, "dql", s) / "checkpoint.pt" for s in (0, 1)]
     _wait_for(lambda: all(c.exists() for c in ckpts), proc, timeout=180)
-    workers = _children(proc.pid)
-    assert len(workers) >= 2, workers
+    workers = _children(proc.pid)  # the parent trains one share itself
+    assert len(workers) >= 1, workers
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     at = max(load_checkpoint(c)["update"] for c in ckpts)
@@ -100,6 +100,33 @@ def test_sigkilled_eval_takes_its_workers_with_it(dataset_id, tmp_path):
         run_dir = run_path(out, dataset_id, "dql", s)
         _assert_clean_log(run_dir)
         assert json.loads((run_dir / "summary.json").read_text())["final_update"] == at + 100
+
+
+def test_a_killed_worker_stops_the_eval_with_one_line_and_resume_completes_it(dataset_id,
+                                                                             tmp_path):
+    out = tmp_path / "runs"
+    common = ["--eval-every", "50", "--eval-episodes", "1", "--workers", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "offbench.cli",
+         *_eval(dataset_id, out, "--steps", "20000", *common, algo="dql", seeds="0-1")],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ckpt = run_path(out, dataset_id, "dql", 1) / "checkpoint.pt"  # seed 1: the worker's
+    _wait_for(ckpt.exists, proc, timeout=180)
+    (worker,) = _children(proc.pid)
+    os.kill(worker, signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    text = " ".join(err.split())
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    assert "worker 1 stopped (exit code -9) before finishing; rerun with --resume" in text
+    at = max(load_checkpoint(run_path(out, dataset_id, "dql", s) / "checkpoint.pt")["update"]
+             for s in (0, 1))
+    assert at < 20000  # the parent stopped its own share too, at a log point
+    done = run_subprocess(*_eval(dataset_id, out, "--steps", str(at + 50), *common,
+                                 "--resume", algo="dql", seeds="0-1"))
+    assert done.returncode == 0, done.stderr
+    for s in (0, 1):
+        _assert_clean_log(run_path(out, dataset_id, "dql", s))
 
 
 # item 4 -------------------------------------------------------------------------------
