@@ -238,6 +238,6 @@ def _guide(algo: str, summaries: list[dict], out: str) -> None:
     other = "cql" if algo != "cql" else "iql"
     lines += ["next:", f"  offbench compare --algos {algo},{other} --runs {out}   "
               f"(after `offbench eval --algo {other} --out {out}`)",
-              f"  offbench leaderboard build --runs {out} --out {out}-leaderboard"]
+              f"  offbench leaderboard build --runs {out}   (tables into {out}/leaderboard/)"]
     for line in lines:
         console.print(Text(line), soft_wrap=True)
