@@ -7,8 +7,10 @@ first use, so the CLI's ``--help`` stays fast.
 
 from __future__ import annotations
 
-# The grid-world dataset of the Q-error table (the paper's Table 1); the one place naming it.
-GRID_DATASET = "offbench/gridworld/random-v0"
+# The default grid-world dataset of `offbench qerror` (the paper's Table 1); the one place
+# naming it. The partial-coverage grid world: its data holds a start-to-goal path but not the
+# shortcut (random-v0, superseded, holds no path at all).
+GRID_DATASET = "offbench/gridworld/partial-v1"
 
 __all__ = ["GRID_DATASET", "Run", "RunIndex", "scan_runs"]
 
