@@ -70,13 +70,16 @@ def fit(algo: str, dataset: Any = DEFAULT_DATASET, seeds: int | str | Iterable[i
         eval_every: int | None = None, eval_episodes: int | None = None,
         precision: str | None = None, resume: bool = False, overwrite: bool = False,
         workers: int | None = None, stack_seeds: bool | None = None, quiet: bool = False,
-        **options: Any) -> FitResult:
+        logger: str | type | Iterable[str | type] | None = None, **options: Any
+        ) -> FitResult:
     """Train ``algo`` offline on ``dataset`` (an id, or a loaded Dataset), one run per seed.
 
     The keywords are ``offbench eval``'s flags (``steps`` is ``--steps``); ``options`` are
     its ``--set`` agent options (``hidden=(64, 64)``, ``lr=1e-3``, ``log_every=50``), as
     Python values or strings. Runs are written under ``out`` exactly as the CLI writes
     them, and every mistake is the CLI's one-line :class:`offbench.errors.OffbenchError`.
+    ``logger``: ``--logger``, e.g. ``"tensorboard"`` or a list; a registered name or a
+    logger class (:mod:`offbench.train.loggers`), besides the always-written JSONL.
     """
     from offbench.train import run_seeds
 
@@ -88,7 +91,7 @@ def fit(algo: str, dataset: Any = DEFAULT_DATASET, seeds: int | str | Iterable[i
             overrides[key] = value
     summaries = run_seeds(algo, dataset_id, _seed_list(seeds), out, overrides, resume=resume,
                           overwrite=overwrite, quiet=quiet, workers=workers,
-                          stack_seeds=stack_seeds)
+                          stack_seeds=stack_seeds, logger=logger)
     return FitResult(algo, str(dataset_id), summaries)
 
 

@@ -87,6 +87,10 @@ _Precision = Annotated[str | None, typer.Option(
     "--precision", help="fp32, or bf16: mixed precision (bfloat16 matrix products under "
     "torch.autocast), for CPUs with AVX512-BF16 or AMX; recorded in the run protocol "
     "(default fp32).")]
+_Loggers = Annotated[list[str] | None, typer.Option(
+    "--logger", help="Also log each seed's metrics and evaluations to: tensorboard (event "
+    "files in <run>/tb/; pip install 'offbench\\[tensorboard]'), or a registered logger. "
+    "Repeatable or a comma list; metrics.jsonl and evals.jsonl are always written.")]
 _EvalEpisodes = Annotated[_Count, typer.Option(
     "--eval-episodes", help=f"Greedy episodes per evaluation (default "
     f"{_DEFAULTS.eval_episodes}).")]
@@ -114,6 +118,7 @@ def eval_cmd(
                                                "options and exit.")] = False,
     workers: _Workers = None,
     stack_seeds: _StackSeeds = None,
+    logger: _Loggers = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summaries as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
@@ -136,12 +141,13 @@ def eval_cmd(
     try:
         summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
                               overwrite=overwrite, quiet=quiet or json_out, workers=workers,
-                              stack_seeds=stack)
+                              stack_seeds=stack, logger=logger)
     except KeyboardInterrupt:
         again = ["--algo", algo, "--dataset", dataset, "--seeds", seeds, "--out", out,
                  *_given(steps=steps, eval_every=eval_every, eval_episodes=eval_episodes,
                          precision=precision, workers=workers, stack_seeds=stack_seeds),
-                 *[x for pair in set_ or [] for x in ("--set", pair)], "--resume"]
+                 *[x for pair in set_ or [] for x in ("--set", pair)],
+                 *[x for name in logger or [] for x in ("--logger", name)], "--resume"]
         _interrupted(algo, dataset, seed_list, out, again)
     _show(algo, summaries, out, json_out)
 

@@ -53,8 +53,8 @@ def check_trainable(dataset) -> None:
 
 
 def train(algo: str, dataset, config, run_dir: str | Path, protocol: RunProtocol | None = None,
-          *, resume: bool = False, overwrite: bool = False, quiet: bool = False
-          ) -> dict[str, Any]:
+          *, resume: bool = False, overwrite: bool = False, quiet: bool = False,
+          loggers: tuple[type, ...] = ()) -> dict[str, Any]:
     """Train ``algo`` offline on ``dataset`` with ``config``; returns the run's summary.
 
     Writes the run files (see :mod:`offbench.train.runs`) into ``run_dir``. With
@@ -62,14 +62,15 @@ def train(algo: str, dataset, config, run_dir: str | Path, protocol: RunProtocol
     as it is); without it an existing run is refused unless ``overwrite``.
     """
     return train_stacked(algo, dataset, [config], [run_dir], protocol, resume=resume,
-                         overwrite=overwrite, quiet=quiet)[0]
+                         overwrite=overwrite, quiet=quiet, loggers=loggers)[0]
 
 
 def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
                   protocol: RunProtocol | None = None, *, resume: bool = False,
                   overwrite: bool = False, quiet: bool = False, lock: bool = True,
                   stop: int | None = None, report: progress.Reporter | None = None,
-                  continuing: bool = False) -> list[dict[str, Any]]:
+                  continuing: bool = False, loggers: tuple[type, ...] = ()
+                  ) -> list[dict[str, Any]]:
     """:func:`train` for several seeds as one stacked model; one run folder each.
 
     ``configs`` differ only in ``seed``; when resuming, every run must stand at the same
@@ -78,6 +79,7 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
     summary, returning ``[]``; a later call with ``resume`` and ``continuing`` goes on from
     it as one session (a seed cut between two workers). ``report``: progress events
     (:mod:`offbench.train.progress`); by default one bar on a terminal unless ``quiet``.
+    ``loggers``: logger classes besides the JSONL (:mod:`offbench.train.loggers`).
     """
     agent_cls = get_algo(algo) if isinstance(algo, str) else algo
     protocol = protocol or RunProtocol.of_config(configs[0])
@@ -87,7 +89,7 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
     check_trainable(dataset)
     env_id = env_id_of(dataset)
     group = RunGroup(algo, configs, run_dirs, protocol, resume=resume, overwrite=overwrite,
-                     lock=lock, continuing=continuing)
+                     lock=lock, continuing=continuing, loggers=loggers)
     with group, _own_display(report, quiet, group, stop) as report:
         if group.complete:
             return group.summaries()

@@ -7,6 +7,8 @@
         checkpoint.pt   agent + optimizer + RNG state at the last evaluation (for --resume)
         summary.json    written last; a run without it is incomplete
         .lock           held while a process writes the folder
+        tb/             with --logger tensorboard: one TensorBoard event file (a copy of
+                        the JSONL; see offbench.train.loggers)
 
 The leaderboard builder reads exactly these names. A :class:`RunGroup` owns the folders
 of the seeds trained together: it opens them under the resume/overwrite rules, logs,
@@ -21,6 +23,7 @@ import functools
 import json
 import math
 import os
+import shutil
 import subprocess
 import tempfile
 import time
@@ -41,6 +44,7 @@ from offbench.errors import (
     OffbenchError,
 )
 from offbench.fs import atomic_write, make_dirs, remove_stale_temps
+from offbench.train.loggers import TB_DIR, History
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -263,8 +267,12 @@ class RunGroup:
 
     def __init__(self, algo: str, configs: list[Any], run_dirs: list[str | Path], protocol,
                  *, resume: bool = False, overwrite: bool = False, lock: bool = True,
-                 continuing: bool = False) -> None:
+                 continuing: bool = False, loggers: tuple[type, ...] = ()) -> None:
         self.algo, self.configs, self.protocol = algo, configs, protocol
+        # Logger classes besides the JSONL (offbench.train.loggers); opened at the first
+        # record, so they see the folders after the resume/overwrite rules.
+        self.loggers = loggers
+        self._open: list[list[Any]] | None = None
         # continuing: the checkpoint ends another process's piece of this same session.
         self.continuing = continuing
         self.resumed_from: int | None = None
@@ -293,7 +301,33 @@ class RunGroup:
         return self
 
     def __exit__(self, *exc) -> None:
-        self._exit.close()
+        try:
+            self._close_loggers()
+        finally:
+            self._exit.close()
+
+    def _adapters(self) -> list[list[Any]]:
+        """Each seed's open loggers, opened on first use with what its JSONL holds (before
+        the record at hand is appended)."""
+        if not self.loggers:
+            return [[] for _ in self.dirs]
+        if self._open is None:
+            self._open = []
+            for run_dir in self.dirs:
+                history = History(read_jsonl(run_dir / METRICS), read_jsonl(run_dir / EVALS))
+                prov = read_json(run_dir / CONFIG) if (run_dir / CONFIG).exists() else {}
+                opened = []
+                for cls in self.loggers:
+                    logger = cls()
+                    logger.open(run_dir, prov, history)
+                    opened.append(logger)
+                self._open.append(opened)
+        return self._open
+
+    def _close_loggers(self) -> None:
+        for logger in [x for seed in self._open or [] for x in seed]:
+            logger.close()
+        self._open = None
 
     @property
     def resumed(self) -> bool:
@@ -363,6 +397,8 @@ class RunGroup:
         for run_dir, prov in zip(self.dirs, provenances, strict=True):
             for name in RUN_FILES:
                 (run_dir / name).unlink(missing_ok=True)
+            # A replaced run's event files would show its curves beside the new run's.
+            shutil.rmtree(run_dir / TB_DIR, ignore_errors=True)
             write_json(run_dir / CONFIG, prov)
 
     def log(self, update: int, records: list[dict[str, float]], phase: str | None = None
@@ -370,24 +406,31 @@ class RunGroup:
         """Append each seed's metrics; a non-finite one means the run diverged."""
         if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
             os._exit(1)  # orphaned worker: the files are consistent at a log point
-        for record, run_dir in zip(records, self.dirs, strict=True):
+        adapters = self._adapters()
+        for i, (record, run_dir) in enumerate(zip(records, self.dirs, strict=True)):
             bad = [k for k, v in record.items() if not math.isfinite(v)]
             if bad:
                 raise DivergedError(
                     f"{self.algo} diverged at update {update} ({bad[0]} is not finite); try "
                     "a smaller --set lr=... or --set huber=true")
             extra = {"phase": phase} if phase else {}
-            append_jsonl(run_dir / METRICS, {"update": update, **extra, **record})
+            line = {"update": update, **extra, **record}
+            append_jsonl(run_dir / METRICS, line)
+            for logger in adapters[i]:
+                logger.write_metrics(update, line)
 
     def record_eval(self, update: int, returns: list[list[float]], normalize) -> list[float]:
         """Append each seed's evaluation and keep its best; returns the mean returns."""
-        means = []
+        means, adapters = [], self._adapters()
         for k, (rets, run_dir) in enumerate(zip(returns, self.dirs, strict=True)):
             mean = float(np.mean(rets))  # numpy's pairwise sum, as the runs always used
             norm = normalize(mean)
             norm = None if norm is None else float(norm)
-            append_jsonl(run_dir / EVALS, {"update": update, "returns": rets,
-                                           "mean_return": mean, "normalized": norm})
+            line = {"update": update, "returns": rets, "mean_return": mean,
+                    "normalized": norm}
+            append_jsonl(run_dir / EVALS, line)
+            for logger in adapters[k]:
+                logger.write_eval(update, line)
             if self.bests[k] is None or mean > self.bests[k]["mean_return"]:
                 self.bests[k] = {"update": update, "mean_return": mean, "normalized": norm}
             means.append(mean)
@@ -428,6 +471,8 @@ class RunGroup:
 
     def finish(self, dataset) -> list[dict[str, Any]]:
         """Write each seed's ``summary.json`` (last: a run without it is incomplete)."""
+        self._adapters()  # a resumed run with nothing left to train still gets its files
+        self._close_loggers()  # complete before the summary says the run is
         out, n, t = [], self.protocol.num_updates, self.times
         ups = n / t["train"] if t["train"] > 0 else None
         for cfg, run_dir, best in zip(self.configs, self.dirs, self.bests, strict=True):

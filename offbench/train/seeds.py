@@ -134,6 +134,7 @@ class _Job:
     stack: bool
     resume: bool
     cuts: dict  # (seed, update) -> Event set once the head piece's checkpoint is there
+    loggers: tuple = ()  # logger classes besides the JSONL (offbench.train.loggers)
 
     def path(self, seed: int) -> Path:
         return runs.run_path(self.out, self.dataset.id, self.algo, seed)
@@ -160,7 +161,7 @@ def _run_share(job: _Job, pieces: list[Piece], report, check) -> list[dict[str, 
         results = train_stacked(job.algo, job.dataset, configs, [job.path(p.seed) for p in group],
                                 job.protocol, resume=job.resume or continuing, quiet=True,
                                 lock=False, stop=first.stop, report=report,
-                                continuing=continuing)
+                                continuing=continuing, loggers=job.loggers)
         for p in group:
             if (p.seed, p.stop) in job.cuts:
                 job.cuts[(p.seed, p.stop)].set()
@@ -286,13 +287,16 @@ def _start_method() -> str:
 
 
 def _train_shares(job: _Job, shares: list[list[Piece]], starts: dict[int, int],
-                  quiet: bool) -> list[dict[str, Any]]:
+                  quiet: bool, report: progress.Reporter | None = None
+                  ) -> list[dict[str, Any]]:
     """The parent trains the first share and workers the others, under one display."""
     import multiprocessing
 
     n = job.protocol.num_updates
     labels = [f"w{i} {_label(sh, n, starts)}" for i, sh in enumerate(shares)]
     totals = [sum(p.stop - p.start for p in sh) for sh in shares]
+    if len(shares) == 1 and report is not None:
+        return _run_share(job, shares[0], report, lambda: None)
     if len(shares) == 1:
         with progress.Display(labels, totals, quiet) as display:
             return _run_share(job, shares[0], display.reporter(0), lambda: None)
@@ -378,6 +382,8 @@ def run_seeds(
     quiet: bool = False,
     workers: int | None = None,
     stack_seeds: bool | None = None,
+    report: progress.Reporter | None = None,
+    logger: Any = None,
 ) -> list[dict[str, Any]]:
     """``offbench eval``: one run per seed of ``algo`` on ``dataset_id`` under ``out``.
 
@@ -385,13 +391,19 @@ def run_seeds(
     no ``protocol`` is given. Everything a user can get wrong (algo, options, bounds, out,
     dataset, a folder in use) is checked before the first update. Returns each seed's
     summary with ``run_dir``; a plain rerun keeps complete runs (``already_complete``).
+    ``report``: progress events of a one-process plan go there instead of a display
+    (``offbench sweep`` forwards them from its workers to its own view). ``logger``:
+    logger names (or a comma list, or classes) besides the always-on JSONL, e.g.
+    ``"tensorboard"`` (:mod:`offbench.train.loggers`); each worker writes its own seeds'.
     """
     from offbench.agents import make_config
     from offbench.data import catalog_entries, load_dataset
+    from offbench.train.loggers import resolve_loggers
     from offbench.train.loop import check_trainable
     from offbench.train.precision import check_supported
 
     check_seed_count(seeds)
+    loggers = resolve_loggers(logger)
     split, agent_over = RunProtocol.split(overrides)
     protocol = protocol or split
     config = protocol.apply_to(make_config(get_algo(algo), agent_over))
@@ -399,7 +411,7 @@ def run_seeds(
     runs.ensure_writable(out)
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
     check_trainable(dataset)
-    job = _Job(algo, dataset, config, protocol, out, False, resume, {})
+    job = _Job(algo, dataset, config, protocol, out, False, resume, {}, loggers)
     _check_memory(job, len(seeds), workers, stack_seeds)
     with runs.locked([job.path(s) for s in seeds]):
         starts, done = _standings(job, seeds, resume, overwrite)
@@ -407,7 +419,8 @@ def run_seeds(
             shares = _plan(job, starts, workers, stack_seeds)
             job.cuts = {(p.seed, p.stop): None for sh in shares for p in sh
                         if p.stop < protocol.num_updates}
-            done.update({s["seed"]: s for s in _train_shares(job, shares, starts, quiet)})
+            done.update({s["seed"]: s for s in _train_shares(job, shares, starts, quiet,
+                                                             report)})
     return [done[s] for s in seeds]
 
 
