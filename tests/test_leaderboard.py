@@ -89,7 +89,7 @@ def test_markdown_csv_and_readme(board):
     readme = (out / "README.md").read_text()
     assert f"[{DS}]({slug(DS)}.md)" in readme and f"[{DS2}]({slug(DS2)}.md)" in readme
     assert "| diql | 45.0 [" in readme and "(1/1 datasets)" in readme
-    assert "python scripts/make_leaderboards.py" in readme
+    assert "offbench sweep --protocol leaderboards/protocol.toml" in readme
     assert "diql/seed7" in readme  # excluded runs are listed in the summary too
 
 
@@ -185,33 +185,8 @@ def test_cli_build_and_errors(board, tmp_path):
         scan_runs(tmp_path / "missing")
 
 
-def test_regeneration_script_smoke_then_byte_identical_rebuild(tmp_path):
-    """scripts/make_leaderboards.py end to end on a tiny budget; rebuilding from its runs
-    reproduces its tables byte for byte (what makes committed leaderboards checkable)."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    from tests._report_fixtures import GRID_DS, write_grid_dataset
-
-    write_grid_dataset()
-    script = Path(__file__).resolve().parents[1] / "scripts" / "make_leaderboards.py"
-    runs, out = tmp_path / "runs", tmp_path / "lb"
-    proc = subprocess.run(
-        [sys.executable, str(script), "--smoke", "--datasets", "--grid-dataset", GRID_DS,
-         "--algos", "dql", "--runs", str(runs), "--out", str(out)],
-        capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "regenerated" in proc.stdout and "wall time" in proc.stdout
-    base = slug(GRID_DS)
-    made = {n: (out / n).read_bytes() for n in (f"{base}.md", f"{base}.csv", f"{base}.json",
-                                                f"{base}.png", "README.md")}
-    assert f"{base}-qerror.md".encode() in made["README.md"]
-    assert (out / f"{base}-qerror.md").exists() and (runs / base / "dql" / "seed0").is_dir()
-    assert (out / "COMMITTED.md").exists()  # the recorded regeneration marks its output
-    build_leaderboards(runs, out)
-    assert {n: (out / n).read_bytes() for n in made} == made
+# The regeneration end to end (one `offbench sweep`, then a byte-identical rebuild) is
+# tests/test_sweep.py::test_sweep_builds_tables_that_leaderboard_build_reproduces.
 
 
 def test_catalog_sha_and_reference_sources_are_used(board, monkeypatch):

@@ -1,4 +1,5 @@
-"""`offbench leaderboard build`, `offbench compare`, `offbench qerror`: runs -> tables, figures."""
+"""`offbench leaderboard build|serve`, `offbench compare`, `offbench qerror`: runs -> tables,
+figures and the website."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ from offbench.report import GRID_DATASET
 from offbench.train import DEFAULT_RUNS
 
 leaderboard_app = typer.Typer(
-    help=f"Build leaderboard tables and learning curves from recorded runs (default: "
-    f"{DEFAULT_RUNS}/ into {DEFAULT_RUNS}/leaderboard/).",
+    help=f"Build leaderboard tables, learning curves and the website from recorded runs "
+    f"(default: {DEFAULT_RUNS}/ into {DEFAULT_RUNS}/leaderboard/), and serve the website.",
     no_args_is_help=True,
 )
 RUNS_HELP = (f"Folder of run directories, as `offbench eval` writes them (default "
@@ -70,9 +71,13 @@ def build_cmd(
                                       "(100 to 100000).")] = 2000,
     no_curves: Annotated[bool, typer.Option("--no-curves", help="Skip the PNG figures.")] = False,
     allow_mixed: Annotated[bool, typer.Option("--allow-mixed", help=MIXED_HELP)] = False,
+    no_site: Annotated[bool, typer.Option("--no-site", help="Skip the website (<out>/site/)."
+                                          )] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
 ) -> None:
-    """Rebuild per-dataset tables (.md/.csv/.json), curves (.png) and README.md.
+    """Rebuild per-dataset tables (.md/.csv/.json), curves (.png), README.md
+    and the website <out>/site/ (open site/index.html, or `offbench
+    leaderboard serve`).
 
     Incomplete runs and runs on another version of a dataset (sha256
     differs from the catalog) are left out and listed. A dataset whose
@@ -86,17 +91,51 @@ def build_cmd(
 
     result = build_leaderboards(runs, out, datasets=dataset, window=window, reps=reps,
                                 curves=not no_curves, allow_mixed=allow_mixed)
+    if not no_site:
+        from offbench.report.site import build_site
+
+        result["site"] = build_site(runs, result["out"], window=window, reps=reps)
     if json_out:
         print_json(result)
         return
     console.print(f"built {len(result['datasets'])} leaderboard(s) from {result['included']} "
                   f"run(s) into {result['out']}/ ({len(result['written'])} files)",
                   highlight=False)
+    if "site" in result:
+        site = result["site"]
+        console.print(f"website: {site['index']} ({site['pages']} pages, "
+                      f"{site['bytes'] / 1e6:.1f} MB); open it, or `offbench leaderboard "
+                      f"serve --dir {site['site']}`", highlight=False)
     for did, how in result["mixed_protocols"].items():
         console.print(f"[yellow]mixed protocols[/] on {did} (--allow-mixed): {how}",
                       highlight=False)
     for e in result["excluded"]:
         console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+
+
+@leaderboard_app.command("serve")
+def serve_cmd(
+    port: Annotated[int, typer.Option("--port", help="Port on 127.0.0.1 (0: any free "
+                                      "one).")] = 8000,
+    dir_: Annotated[str, typer.Option("--dir", help="The site folder, or a leaderboard "
+                                      "folder holding site/.")] = f"{DEFAULT_RUNS}/leaderboard",
+) -> None:
+    """Serve the leaderboard website on 127.0.0.1 and print its URL (Ctrl-C stops).
+
+    Example: `offbench leaderboard serve` (runs/leaderboard/site/);
+    `offbench leaderboard serve --dir my-board --port 8080`.
+    """
+    from offbench.report.site.server import make_server, site_folder, url_of
+
+    folder = site_folder(dir_)
+    server = make_server(folder, port)
+    console.print(f"serving {folder} at {url_of(server)} (Ctrl-C to stop)", highlight=False)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
 
 
 @app.command("compare")

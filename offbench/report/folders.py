@@ -7,7 +7,8 @@ to the runs' configs stay short and the pair moves as one folder, and inside a f
 that is not committed (``/runs/`` is git-ignored).
 
 The committed leaderboard is recognised by a marker file, ``COMMITTED.md``, that the
-recorded regeneration (``scripts/make_leaderboards.py``) writes into its output folder.
+recorded regeneration (``offbench sweep --protocol leaderboards/protocol.toml``, whose
+protocol says ``committed = true``) writes into its output folder.
 A folder is committed when it or any folder above it holds the marker: the committed
 runs (``leaderboards/runs``) are protected with their tables. A name on disk, not a
 path pattern, so a checkout under any name, a copy or a test's temp folder behaves the
@@ -16,7 +17,7 @@ same. Two rules:
 - tables go into a committed folder only when ``--out`` names it (a default that lands
   there is refused);
 - report commands never train into a committed runs folder (only the regeneration's
-  ``offbench eval --out leaderboards/runs`` does).
+  ``offbench sweep`` does).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from offbench.fs import atomic_write
 
 MARKER = "COMMITTED.md"
 TABLES = "leaderboard"  # the default tables folder inside a runs folder
-REGENERATE = "python scripts/make_leaderboards.py"
+REGENERATE = "offbench sweep --protocol leaderboards/protocol.toml"
 MARKER_TEXT = (
     "# Committed leaderboard\n\n"
     f"This folder is the committed leaderboard, regenerated end to end by `{REGENERATE}`.\n"

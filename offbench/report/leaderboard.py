@@ -379,7 +379,7 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
         "resampling seeds within each dataset.",
         "",
         f"Regenerate everything (runs, Q-error table, these files): `{REGENERATE}` (the "
-        "protocol is the constants at its top); only the tables: `offbench leaderboard build "
+        "protocol is that file); only the tables: `offbench leaderboard build "
         "--runs <its runs folder> --out <this folder>`.",
         "",
     ]
@@ -481,6 +481,10 @@ def build_leaderboards(
             f"--window must be a number of evaluations from 1 to {MAX_WINDOW}, got {window}")
     stats.check_reps(reps)
     index = scan_runs(runs, expected_sha=expected_sha, lookup=lookup)
+    if not index.runs and not index.excluded:  # an empty summary would hide the mistake
+        raise InvalidInputError(
+            f"no runs under {runs} (no <dataset>/<algo>/seed<k>/ folders); train some with "
+            f"`offbench eval --out {runs}` or pass --runs DIR")
     todo = sorted(datasets) if datasets is not None else index.datasets()
     mixed = check_protocols(index, todo, allow_mixed)
     check_writable(out)  # after the runs folder is known to exist: out may lie inside it

@@ -1,0 +1,199 @@
+"""`offbench sweep`: run a protocol file's cells, then build its tables."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+from rich.text import Text
+
+from offbench.cli import app
+from offbench.cli._common import console, err_console, fail, print_json
+
+_BACKENDS = ("local", "ray")
+
+
+def _csv(text: str | None) -> list[str] | None:
+    return [x.strip() for x in text.split(",") if x.strip()] if text else None
+
+
+@app.command("sweep")
+def sweep_cmd(
+    protocol: Annotated[str, typer.Option("--protocol", help="The sweep's protocol file "
+                                          "(TOML), e.g. leaderboards/protocol.toml.")],
+    algos: Annotated[str | None, typer.Option("--algos", help="Only these algorithms "
+                                              "(comma-separated).")] = None,
+    datasets: Annotated[str | None, typer.Option("--datasets", help="Only these datasets "
+                                                 "(comma-separated ids).")] = None,
+    seeds: Annotated[str | None, typer.Option("--seeds", help="These seeds: 0-4, 0,2,5.")] = None,
+    steps: Annotated[int | None, typer.Option("--steps", help="Updates per run (over the "
+                                              "file's num_updates).")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="key=value over every cell that has the option (repeatable).")] = None,
+    backend: Annotated[str, typer.Option("--backend", help="local (worker processes on this "
+                                         "machine) or ray (a Ray cluster).")] = "local",
+    address: Annotated[str | None, typer.Option("--address", help="Ray: auto or "
+                                                "ray://HOST:PORT (default: a local Ray "
+                                                "instance).")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="Cells at once (default: "
+                                                "the cores).")] = None,
+    retries: Annotated[int, typer.Option("--retries", help="Attempts after a cell's first "
+                                         "failure.")] = 2,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan (cells, "
+                                          "seed-updates, estimated wall time); train "
+                                          "nothing.")] = False,
+    no_tables: Annotated[bool, typer.Option("--no-tables", help="Skip the leaderboard and "
+                                            "Q-error tables after the cells.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
+) -> None:
+    """Train every cell (algorithm x dataset x seed group x grid point) a protocol file
+    names, into its runs folder, then build its leaderboard and Q-error tables.
+
+    Complete runs are kept, interrupted ones resumed; a failed cell is retried
+    and never stops the others. Rerunning a finished sweep trains nothing.
+
+    Example: offbench sweep --protocol leaderboards/protocol.toml --dry-run
+    """
+    from offbench.cli.eval import parse_sets
+    from offbench.sweep import driver
+    from offbench.sweep.protocol import cells_of, load_protocol
+    from offbench.train import parse_seeds
+
+    if backend not in _BACKENDS:
+        fail(f"--backend {backend!r}: choose one of {', '.join(_BACKENDS)}")
+    if retries < 0 or (workers is not None and workers < 1):
+        fail("--retries must be 0 or more and --workers 1 or more")
+    proto = load_protocol(protocol, {
+        "algos": _csv(algos), "datasets": _csv(datasets),
+        "seeds": parse_seeds(seeds) if seeds else None, "num_updates": steps,
+        "sets": parse_sets(set_ or [])})
+    states = driver.plan(cells_of(proto), proto.runs)
+    if dry_run:
+        _show_plan(driver.estimate(states, proto.runs, _slots(backend, workers)), json_out)
+        return
+    from offbench.sweep.view import SweepView
+
+    with SweepView(quiet or json_out) as view:
+        result = driver.run_plan(states, proto.runs, lambda: _backend(backend, workers, address),
+                                 retries=retries, on_change=view.update)
+    failed = result["counts"]["failed"]
+    if not failed and not no_tables and proto.tables is not None:
+        result["tables"] = _build_tables(proto, datasets is not None)
+    if json_out:
+        print_json(result)
+    else:
+        _summary(result)
+    if failed:
+        first = next(c for c in result["cells"] if c["status"] == "failed")
+        fail(f"{failed} cell(s) failed after {first['attempts']} attempts, e.g. "
+             f"{first['key']}: {first['error']}; fix it and rerun the same command "
+             "(finished cells are kept)", code=1)
+
+
+def _slots(backend: str, workers: int | None) -> int:
+    from offbench.train.seeds import available_cores
+
+    return workers or available_cores()
+
+
+def _backend(name: str, workers: int | None, address: str | None):
+    if name == "ray":
+        try:
+            from offbench.sweep.ray import RayBackend
+        except ImportError as exc:
+            fail(f"the ray backend needs Ray ({exc}); pip install 'offbench[ray]'")
+        return RayBackend(workers=workers, address=address)
+    from offbench.sweep.local import LocalBackend
+
+    return LocalBackend(workers)
+
+
+def _build_tables(proto, only_named: bool) -> dict[str, Any]:
+    """What ``offbench qerror`` and ``offbench leaderboard build`` do, on the sweep's
+    runs (nothing is trained here: the cells did that). Grid points keep their own
+    runs folders (``<runs>@key=value``); the tables read the main one."""
+    from offbench.agents import spec
+    from offbench.report.folders import mark_committed
+    from offbench.report.leaderboard import build_leaderboards
+    from offbench.report.qerror import run_qerror
+    from offbench.sweep.protocol import grid_points
+
+    if proto.committed:
+        mark_committed(proto.tables)
+    qerror, kept = [], []
+    for did in proto.datasets:
+        group = proto.group_of(did)
+        q_algos = [a for a in proto.algos if spec(a).has_q_values]
+        if not (group and group.qerror and q_algos):
+            continue
+        settings: dict[str, Any] = {}
+        for algo in q_algos:
+            settings.update(proto.settings_for(algo, did))
+        if len(grid_points(settings)) > 1:
+            continue  # a grid's points are separate runs folders, not one Q-error table
+        if not _have_checkpoints(proto, q_algos, did):
+            kept.append(did)  # committed runs keep no checkpoint: their table stays as it is
+            continue
+        run_qerror(q_algos, list(proto.seeds), dataset_id=did, runs_dir=proto.runs,
+                   out=proto.tables, overrides=settings, train=False, quiet=True)
+        qerror.append(did)
+    built = build_leaderboards(proto.runs, proto.tables, window=proto.window,
+                               datasets=list(proto.datasets) if only_named else None)
+    return {"out": str(proto.tables), "qerror": qerror, "qerror_kept": kept,
+            "leaderboards": built["datasets"], "written": len(built["written"])}
+
+
+def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:
+    """Q errors need each run's final weights; runs from a clean clone have none."""
+    from offbench.train.runs import CHECKPOINT, run_path
+
+    return all((run_path(proto.runs, dataset_id, a, s) / CHECKPOINT).exists()
+               for a in algos for s in proto.seeds)
+
+
+def _show_plan(plan: dict[str, Any], json_out: bool) -> None:
+    if json_out:
+        print_json(plan)
+        return
+    table = Table(title=f"sweep plan: {plan['cells_to_run']} cell(s) to run, "
+                  f"{plan['cells_complete']} already complete")
+    for col in ("algorithm", "dataset", "grid point", "seeds", "seed-updates", "status"):
+        table.add_column(col, justify="right" if col == "seed-updates" else "left")
+    for c in plan["cells"]:
+        table.add_row(c["algo"], c["dataset"], c["grid"] or "", c["seeds_text"],
+                      str(c["seed_updates"]),
+                      "to run" if c["status"] == "queued" else "complete, kept")
+    console.print(table)
+    for algo, r in plan["rates"].items():
+        console.print(Text(f"rate {algo}: {r['seed_updates_per_s']:.0f} seed-updates/s "
+                           f"(from {r['source']})"))
+    console.print(Text(f"total: {plan['seed_updates']} seed-updates on {plan['workers']} "
+                       f"worker(s); estimated wall time {plan['estimated_wall_s']:.0f} s"))
+
+
+def _summary(result: dict[str, Any]) -> None:
+    counts = result["counts"]
+    if result["nothing_to_do"]:
+        console.print(Text(f"nothing to do: all {counts['complete']} cell(s) are complete in "
+                           f"{result['runs']}"))
+    else:
+        rate = result["seed_updates_per_s"]
+        console.print(Text(
+            f"sweep: {counts['done']} cell(s) trained, {counts['complete']} already complete, "
+            f"{counts['failed']} failed; {result['seed_updates']} seed-updates in "
+            f"{result['wall_s']:.0f} s ({'-' if rate is None else f'{rate:.0f}'} "
+            f"seed-updates/s) into {result['runs']}"))
+    for c in result["cells"]:
+        if c["status"] == "failed":
+            err_console.print(Text(f"failed: {c['key']} after {c['attempts']} attempt(s): "
+                                   f"{c['error']}", style="red"), soft_wrap=True)
+    tables = result.get("tables")
+    if tables:
+        console.print(Text(f"tables: {len(tables['leaderboards'])} leaderboard(s)"
+                           + (f", Q error on {', '.join(tables['qerror'])}" if tables["qerror"]
+                              else "") + f" into {tables['out']}/"))
+        if tables["qerror_kept"]:
+            console.print(Text(f"Q-error tables kept as they were (runs without checkpoints): "
+                               f"{', '.join(tables['qerror_kept'])}"))

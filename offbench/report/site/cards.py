@@ -1,0 +1,184 @@
+"""Dataset cards: one page per standard dataset, from the catalog, its manifest and, when
+the bytes are here (the bundled mirror, else the local store), the data itself.
+
+A card says what the dataset is (env and spaces, steps and episodes, the histogram of
+its episode returns), where its reference scores come from, how to check it (sha256,
+size), how it was made (the exact ``offbench collect`` command) and how to get it
+(``offbench download``); a grid world's card adds its coverage map
+(``gridmaps.coverage_png``, the picture ``offbench qerror`` draws). Data that is not
+here is said, never guessed: the card then has no histogram.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offbench.errors import OffbenchError
+from offbench.report.leaderboard import COVERAGE_SUFFIX
+from offbench.report.runs_index import dataset_folder
+from offbench.report.site.html import code, dl, esc, figure, layout_of, rounded
+
+HIST_BINS = 40
+GAMMA = 0.99  # the coverage map does not depend on it; the exact references need one
+
+
+def page_name(dataset_id: str) -> str:
+    return f"cards/{dataset_folder(dataset_id)}.html"
+
+
+def map_name(dataset_id: str) -> str:
+    return f"cards/{dataset_folder(dataset_id)}-coverage.png"
+
+
+def quality(dataset_id: str) -> str:
+    """The dataset's quality level, the name before its version: 'medium', 'partial'."""
+    return dataset_id.rsplit("/", 1)[-1].rsplit("-v", 1)[0]
+
+
+def load_data(dataset_id: str, entry: dict[str, Any]):
+    """(Dataset, where it was read) from the bundled mirror if its bytes match the
+    catalog's sha256, else from the local store; (None, why not) otherwise. Nothing is
+    downloaded or installed: a card is built from what is on this machine."""
+    from offbench.data import catalog, hdf5, store
+
+    info = entry.get("files", {}).get(store.DATA_FILE, {})
+    path = catalog.bundled_mirror() / str(info.get("path", ""))
+    try:
+        if info.get("path") and path.is_file() and store.sha256_file(path) == info.get("sha256"):
+            arrays, meta, obs, act = hdf5.read_checked(path, where=str(info["path"]))
+            return store.dataset_from_arrays(dataset_id, arrays, obs, act, meta), "bundled mirror"
+        if store.is_installed(dataset_id):
+            return store.load_installed(dataset_id), "installed copy"
+    except (OSError, OffbenchError) as exc:
+        return None, f"unreadable here ({exc})"
+    return None, "not on this machine"
+
+
+def return_histogram(returns: np.ndarray, dataset_id: str):
+    """Episode returns as a bar chart of fixed bins (computed here: a page of 10,000 raw
+    returns would weigh more than the picture)."""
+    lo, hi = float(returns.min()), float(returns.max())
+    if lo == hi:
+        lo, hi = lo - 0.5, hi + 0.5
+    counts, edges = np.histogram(returns, bins=HIST_BINS, range=(lo, hi))
+    mids = (edges[:-1] + edges[1:]) / 2
+    bars = {"type": "bar", "x": rounded(mids), "y": [int(c) for c in counts],
+            "width": round(float(edges[1] - edges[0]), 6), "name": "episodes",
+            "customdata": [[a, b] for a, b in zip(rounded(edges[:-1]), rounded(edges[1:]),
+                                                  strict=True)],
+            "marker": {"color": "#1f77b4"},
+            "hovertemplate": "return [%{customdata[0]:.2f}, %{customdata[1]:.2f}): "
+                             "%{y} episodes<extra></extra>"}
+    layout = layout_of(f"{dataset_id}: returns of its {returns.size} episodes",
+                       "episode return", "episodes")
+    return {"data": [bars], "layout": {**layout, "bargap": 0.02}}
+
+
+def coverage_png(dataset) -> bytes:
+    """The grid world's coverage map, drawn as ``offbench qerror`` draws it."""
+    from offbench.report import gridmaps
+    from offbench.report.qerror import dataset_refs
+
+    refs = dataset_refs(dataset, GAMMA)
+    best = refs["best"]
+    return gridmaps.coverage_png(refs["env"], refs["support"], best["states"], dataset.id,
+                                 best["return"])
+
+
+def _space(meta: dict[str, Any], key: str) -> str:
+    raw = meta.get(key)
+    try:
+        space = json.loads(raw) if isinstance(raw, str) else raw
+    except ValueError:
+        return esc(raw)
+    if not isinstance(space, dict):
+        return "unknown"
+    if space.get("type") == "Discrete":
+        return esc(f"Discrete({space.get('n')})")
+    return esc(f"{space.get('type')} shape {tuple(space.get('shape') or ())} "
+               f"dtype {space.get('dtype')}")
+
+
+def _ref(entry: dict[str, Any], which: str) -> str:
+    score = entry.get(f"ref_{which}_score")
+    return (f"{esc('n/a' if score is None else f'{score:g}')} "
+            f"<span class=\"note\">({esc(entry.get(f'ref_{which}_source') or 'source not recorded')})</span>")
+
+
+def facts(did: str, entry: dict[str, Any], manifest: dict[str, Any] | None) -> list:
+    """The card's definition list: what the catalog and the manifest say."""
+    meta = entry.get("metadata", {})
+    files = entry.get("files", {})
+    items = [
+        ("environment", f"{code(entry.get('env_id'))} (version {esc(entry.get('env_version'))})"),
+        ("observation space", _space(meta, "observation_space")),
+        ("action space", _space(meta, "action_space")),
+        ("steps", esc(entry.get("total_steps"))),
+        ("episodes", esc(entry.get("total_episodes"))),
+        ("quality level", esc(quality(did))),
+        ("behaviour policy", esc(meta.get("policy", "unknown"))),
+        ("mean episode return", esc(f"{entry.get('mean_return')} (normalized "
+                                    f"{entry.get('normalized_mean_return')})")),
+        ("reference min (random)", _ref(entry, "min")),
+        ("reference max (expert)", _ref(entry, "max")),
+    ]
+    for name, info in sorted(files.items()):
+        items.append((f"{name}", f"sha256 {code(info.get('sha256'))}, "
+                                 f"{esc(info.get('size'))} bytes"))
+    if manifest is not None:
+        items.append(("manifest.json", f"content sha256 {code(manifest.get('content_sha256'))}"
+                                       f", format {esc(manifest.get('format'))}"))
+    items += [
+        ("download", f"<pre>offbench download {esc(did)}</pre>"),
+        ("in Python", f"<pre>from offbench.data import load_dataset\n"
+                      f"dataset = load_dataset({esc(repr(did))})</pre>"),
+        ("made by", f"<pre>{esc(entry.get('command'))}</pre>"
+                    f"<span class=\"note\">in {esc(entry.get('collect_seconds'))} s</span>"),
+    ]
+    if "coverage" in entry:
+        items.append(("grid world", esc(
+            f"observation {entry.get('observation')}; coverage {entry['coverage']:.0%} "
+            f"({entry.get('pairs_in_dataset')}/{entry.get('valid_pairs')} pairs); "
+            f"support-optimal return {entry.get('support_optimal_return')} (reaches the goal: "
+            f"{'yes' if entry.get('support_optimal_reaches_goal') else 'no'})")))
+    for key in ("note", "superseded_by", "superseded_reason"):
+        if entry.get(key):
+            items.append((key.replace("_", " "), esc(entry[key])))
+    return items
+
+
+def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables: Path
+               ) -> tuple[str, dict[str, bytes]]:
+    """(page body, extra files by site path) of one card; a coverage map ``offbench
+    qerror`` left in the leaderboard folder ``tables`` is copied, not drawn again."""
+    from offbench.data import catalog
+
+    mpath = catalog.bundled_mirror() / str(entry.get("manifest", {}).get("path", ""))
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8")) if mpath.is_file() else None
+    except (OSError, ValueError):
+        manifest = None
+    items = facts(did, entry, manifest)
+    if leaderboard:
+        items.insert(0, ("leaderboard", f'<a href="../{esc(leaderboard)}">results on '
+                                        f"{esc(did)}</a>"))
+    dataset, where = load_data(did, entry)
+    body, files = [dl(items), "<h2>Episode returns</h2>\n"], {}
+    if dataset is None:
+        body.append(f"<p>The data is {esc(where)}: no histogram. "
+                    f"<code>offbench download {esc(did)}</code> installs it.</p>\n")
+    else:
+        body.append(figure("returns", return_histogram(dataset.episode_returns, did)))
+        body.append(f'<p class="note">Every episode, read from the {esc(where)} (its sha256 '
+                    "checked); the last one may be cut by the collection budget.</p>\n")
+        if "coverage" in entry:
+            drawn = tables / f"{dataset_folder(did)}{COVERAGE_SUFFIX}"
+            files[map_name(did)] = (drawn.read_bytes() if drawn.is_file()
+                                    else coverage_png(dataset))
+            body.append(f'<h2>Coverage</h2>\n<img class="map" src="{esc(Path(map_name(did)).name)}"'
+                        f' alt="coverage map of {esc(did)}">\n')
+    return "".join(body), files

@@ -1,0 +1,115 @@
+"""The site's front page: the cross-dataset summary (one row per algorithm and dataset,
+sortable, filterable by environment and quality level), the aggregate IQM across
+datasets, and the list of dataset cards. Numbers are the per-dataset JSON documents'
+and ``leaderboard.aggregate``'s, the README's own."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate
+from offbench.report.site import cards, dataset_page
+from offbench.report.site.html import cell, esc, figure, layout_of, rounded, table
+
+RESULT_HEADERS = [("algorithm", "text"), ("dataset", "text"), ("environment", "text"),
+                  ("quality", "text"), ("score", "text"), ("IQM", "num"),
+                  ("95% CI", "num"), ("mean ± std", "num"), ("seeds", "num")]
+
+
+def env_of(doc: dict[str, Any]) -> str:
+    return str(doc["dataset"].get("env_id") or "unknown")
+
+
+def result_rows(docs: list[dict[str, Any]]) -> list[str]:
+    """One row per (algorithm, dataset); data-env and data-quality feed the filters."""
+    rows = []
+    for doc in docs:
+        did = doc["dataset"]["dataset_id"]
+        link = f'<a href="{esc(dataset_page.page_name(did))}">{esc(did)}</a>'
+        for row in doc["rows"]:
+            f = row["final"]
+            cells = [cell(esc(row["algo"]), row["algo"]), cell(link, did, "text"),
+                     cell(esc(env_of(doc)), cls="text"), cell(esc(cards.quality(did)), cls="text"),
+                     cell(esc(doc["score"]), cls="text"), cell(_fmt(f["iqm"]), f["iqm"]),
+                     cell(f"[{_fmt(f['iqm_ci'][0])}, {_fmt(f['iqm_ci'][1])}]", f["iqm_ci"][0]),
+                     cell(f"{_fmt(f['mean'])} ± {_fmt(f['std'])}", f["mean"]),
+                     cell(str(row["n_seeds"]), row["n_seeds"])]
+            rows.append(f'<tr data-env="{esc(env_of(doc))}" data-quality='
+                        f'"{esc(cards.quality(did))}">' + "".join(cells) + "</tr>")
+    return rows
+
+
+def _select(key: str, label: str, values: list[str]) -> str:
+    options = "".join(f'<option value="{esc(v)}">{esc(v)}</option>' for v in values)
+    return (f'<label>{esc(label)} <select data-filter="{key}" data-table="results" '
+            f'id="filter-{key}"><option value="">all</option>{options}</select></label>')
+
+
+def aggregate_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str:
+    agg = aggregate(docs, reps, seed)
+    n_norm = sum(d["score"] == "normalized" for d in docs)
+    algos = sorted(agg, key=lambda a: (-(agg[a]["iqm"] or 0.0), a))
+    rows = []
+    for a in algos:
+        iqm, (lo, hi), n = agg[a]["iqm"], agg[a]["iqm_ci"], agg[a]["datasets"]
+        rows.append(f"<tr>{cell(esc(a), a)}{cell(_fmt(iqm), iqm)}"
+                    f"{cell(f'[{_fmt(lo)}, {_fmt(hi)}]', lo)}{cell(f'{n}/{n_norm}', n)}"
+                    f"{cell(str(agg[a]['runs']), agg[a]['runs'])}</tr>")
+    heads = [("algorithm", "text"), ("aggregate IQM", "num"), ("95% CI", "num"),
+             ("datasets", "num"), ("runs", "num")]
+    html = ["<h2>Aggregate across datasets</h2>\n",
+            f"<p>The IQM of every seed's final normalized score on the {n_norm} dataset(s) "
+            "with reference scores, its 95% CI resampling seeds within each dataset.</p>\n",
+            table("aggregate", heads, rows)]
+    if algos:
+        bars = {"type": "bar", "x": algos, "y": [agg[a]["iqm"] for a in algos],
+                "marker": {"color": "#1f77b4"}, "name": "aggregate IQM",
+                "error_y": {"type": "data", "symmetric": False,
+                            "array": rounded([agg[a]["iqm_ci"][1] - agg[a]["iqm"]
+                                              for a in algos]),
+                            "arrayminus": rounded([agg[a]["iqm"] - agg[a]["iqm_ci"][0]
+                                                   for a in algos])},
+                "hovertemplate": "%{x}: IQM %{y:.1f}<extra></extra>"}
+        layout = layout_of("aggregate IQM with 95% CI", "algorithm", "normalized score")
+        html.append(figure("aggregate-plot", {"data": [bars], "layout": layout}))
+    return "".join(html)
+
+
+def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
+    rows = []
+    for did in sorted(entries):
+        e = entries[did]
+        size = sum(f.get("size", 0) for f in e.get("files", {}).values())
+        board = (f'<a href="{esc(dataset_page.page_name(did))}">results</a>'
+                 if did in boards else "-")
+        link = f'<a href="{esc(cards.page_name(did))}">{esc(did)}</a>'
+        steps, episodes = e.get("total_steps"), e.get("total_episodes")
+        rows.append(f"<tr>{cell(link, did)}{cell(esc(e.get('env_id')), cls='text')}"
+                    f"{cell(esc(cards.quality(did)), cls='text')}{cell(str(steps), steps)}"
+                    f"{cell(str(episodes), episodes)}{cell(str(size), size)}"
+                    f"{cell(board, cls='text')}</tr>")
+    heads = [("dataset", "text"), ("environment", "text"), ("quality", "text"),
+             ("steps", "num"), ("episodes", "num"), ("size (bytes)", "num"),
+             ("leaderboard", "text")]
+    return ("<h2>Datasets</h2>\n<p>A card per standard dataset: spaces, returns, reference "
+            "scores, checksums and the commands that make and fetch it.</p>\n"
+            + table("datasets", heads, rows))
+
+
+def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps: int,
+           seed: int) -> str:
+    envs = sorted({env_of(d) for d in docs if d["rows"]})
+    levels = sorted({cards.quality(d["dataset"]["dataset_id"]) for d in docs if d["rows"]})
+    return "".join([
+        "<p>Built by <code>offbench leaderboard build</code> from the recorded runs; the "
+        "same numbers as the Markdown tables beside it. Each row: one algorithm on one "
+        "dataset, the IQM of its final score over seeds with a 95% bootstrap CI "
+        "(normalized score, raw return where a dataset has no reference scores). Click a "
+        "column header to sort; click a dataset for its table, curves and runs.</p>\n",
+        f'<p class="note">{esc(STATS_NOTE.format(reps=reps, seed=seed))}</p>\n',
+        '<p class="filters">', _select("env", "environment", envs),
+        _select("quality", "quality level", levels), "</p>\n",
+        table("results", RESULT_HEADERS, result_rows(docs)),
+        aggregate_section(docs, reps, seed),
+        cards_section(entries, {d["dataset"]["dataset_id"] for d in docs}),
+    ])

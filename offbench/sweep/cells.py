@@ -1,0 +1,241 @@
+"""Cells: one algorithm x dataset x seed group (x grid point), and how one runs anywhere.
+
+A cell runs in a private temp folder on whatever machine a backend picks: the driver
+ships it the cell's partial run files (to resume), the cell trains through
+``run_seeds`` (its seeds stacked, one process) and returns its run files as bytes. Only
+the driver writes the runs folder (:func:`write_back`, atomic, summary last), so workers
+need no shared filesystem and a killed worker leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from offbench.errors import BadProtocolError
+
+# A test hook (never set in use): "kill:<cell key>:<marker file>" makes the worker running
+# that cell SIGKILL itself at its first progress report, once (the marker remembers);
+# "fail:<dataset id>" makes loading that dataset fail in every attempt.
+FAULT_ENV = "OFFBENCH_SWEEP_FAULT"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """What to train: everything a worker needs, and nothing machine-specific."""
+
+    algo: str
+    dataset: str
+    seeds: tuple[int, ...]
+    settings: dict[str, Any]  # run protocol keys and agent options, one grid point
+    grid: str = ""  # the grid point's label, e.g. "alpha=0.5" ('' without a grid)
+
+    @property
+    def key(self) -> str:
+        return " ".join(p for p in (self.grid, self.algo, self.dataset,
+                                    "seeds " + seed_text(self.seeds)) if p)
+
+    @property
+    def num_updates(self) -> int:
+        from offbench.train.protocol import RunProtocol
+
+        return RunProtocol.split(self.settings)[0].num_updates
+
+    def root(self, runs: str | Path) -> Path:
+        """The runs folder this cell's runs go in. A grid point has its own beside it,
+        ``<runs>@alpha=0.5``: a complete runs folder, so ``offbench leaderboard build
+        --runs`` reads one point, and the main folder's tables never mix points."""
+        runs = Path(runs)
+        return runs.parent / f"{runs.name}@{self.grid}" if self.grid else runs
+
+    def path(self, runs: str | Path, seed: int) -> Path:
+        from offbench.train.runs import run_path
+
+        return run_path(self.root(runs), self.dataset, self.algo, seed)
+
+
+def seed_text(seeds) -> str:
+    """(0, 1, 2, 4) -> '0-2,4': the ``--seeds`` spelling."""
+    parts, run = [], []
+    for s in seeds:
+        if run and s != run[-1] + 1:
+            parts.append(run)
+            run = []
+        run.append(s)
+    parts += [run] if run else []
+    return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else str(r[0]) for r in parts)
+
+
+# One seed's run files: file name -> bytes (config, metrics, evals, checkpoint, summary).
+RunFiles = dict[str, bytes]
+
+
+@dataclasses.dataclass
+class Task:
+    """A cell to run, with the partial run files of the seeds it resumes."""
+
+    cell: Cell
+    files: dict[int, RunFiles]
+    attempt: int = 1
+
+
+@dataclasses.dataclass
+class Result:
+    """What a finished cell returns to the driver."""
+
+    files: dict[int, RunFiles]
+    summaries: list[dict[str, Any]]
+    seconds: float  # the whole cell in the worker
+    load_s: float  # of which loading the dataset (0 when the worker had it cached)
+
+
+def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None) -> Result:
+    """Train one cell in a private temp folder; return its run files (worker side)."""
+    from offbench.train.seeds import run_seeds
+
+    cell, started, loaded = task.cell, time.perf_counter(), _LOAD_S[0]
+    with tempfile.TemporaryDirectory(prefix="offbench-cell-", dir=_scratch_root()) as scratch:
+        tmp = Path(scratch) / "runs"  # a grid point's root is a sibling: inside scratch
+        for seed, files in task.files.items():
+            _unpack(cell.path(tmp, seed), files)
+        summaries = run_seeds(cell.algo, cell.dataset, list(cell.seeds), cell.root(tmp),
+                              dict(cell.settings), resume=True, quiet=True, workers=1,
+                              report=_faulty(cell, report))
+        files = {seed: _pack(cell.path(tmp, seed)) for seed in cell.seeds}
+    for s in summaries:
+        s.pop("run_dir", None)  # a temp path, gone now
+    return Result(files, summaries, time.perf_counter() - started, _LOAD_S[0] - loaded)
+
+
+def _scratch_root() -> str | None:
+    """Memory-backed /dev/shm where there is one: the run group fsyncs every file it
+    writes, which costs tens of ms per cell on a disk and buys nothing in a scratch folder
+    the driver copies from (it writes durably itself)."""
+    shm = Path("/dev/shm")
+    return str(shm) if shm.is_dir() and os.access(shm, os.W_OK) else None
+
+
+def _unpack(run_dir: Path, files: RunFiles) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name, data in files.items():
+        (run_dir / name).write_bytes(data)
+
+
+def _pack(run_dir: Path) -> RunFiles:
+    from offbench.train.runs import RUN_FILES
+
+    return {name: (run_dir / name).read_bytes() for name in RUN_FILES
+            if (run_dir / name).exists()}
+
+
+# ---- a worker's dataset cache --------------------------------------------------------
+
+_DATASETS: dict[str, Any] = {}
+_LOAD_S = [0.0]  # seconds this process spent loading datasets (for a cell's load_s)
+
+
+def cache_datasets() -> None:
+    """In a worker process: load each dataset once, not once per cell.
+
+    ``run_seeds`` looks ``load_dataset`` up on ``offbench.data`` at each call, so the
+    worker swaps in a caching loader there (in its own process only). A dataset is
+    read-only once loaded, so cells can share it.
+    """
+    import offbench.data as data
+
+    load = getattr(data.load_dataset, "__wrapped__", data.load_dataset)
+
+    def cached(dataset_id: str, download: bool = True, remote: str | None = None):
+        _fault_on_load(dataset_id)
+        key = (dataset_id, remote, os.environ.get("OFFBENCH_HOME"),
+               os.environ.get("MINARI_DATASETS_PATH"))  # the same id in another store differs
+        if key not in _DATASETS:
+            t0 = time.perf_counter()
+            _DATASETS[key] = load(dataset_id, download=download, remote=remote)
+            _LOAD_S[0] += time.perf_counter() - t0
+        return _DATASETS[key]
+
+    cached.__wrapped__ = load
+    data.load_dataset = cached
+
+
+def _fault_on_load(dataset_id: str) -> None:
+    fault = os.environ.get(FAULT_ENV, "")
+    if fault.startswith("fail:") and fault[5:] == dataset_id:
+        raise OSError(f"test fault: cannot load {dataset_id}")
+
+
+def _faulty(cell: Cell, report):
+    """The cell's reporter, which kills this worker once for the kill test hook."""
+    fault = os.environ.get(FAULT_ENV, "")
+    if not fault.startswith("kill:"):
+        return report or (lambda event: None)
+    key, _, marker = fault[5:].rpartition(":")
+
+    def reporter(event: dict[str, Any]) -> None:
+        if report:
+            report(event)
+        if key == cell.key and event.get("updates") and not Path(marker).exists():
+            Path(marker).write_text("killed once\n")
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return reporter
+
+
+# ---- the driver's side: where each seed stands, and writing results back -------------
+
+def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFiles]]:
+    """(seeds still to train, partial run files to ship for those that can resume).
+
+    A complete run (summary.json) is kept, but only of the same protocol: one of another
+    budget is refused, never silently mixed in. A run with a checkpoint resumes from it;
+    one without starts again (its few log lines are replaced on write-back).
+    """
+    from offbench.train.ensure import COMPARED, recorded_protocol
+    from offbench.train.protocol import RunProtocol
+    from offbench.train.runs import CHECKPOINT, CONFIG, EVALS, METRICS, SUMMARY
+
+    protocol = RunProtocol.split(cell.settings)[0]
+    todo, ship = [], {}
+    for seed in cell.seeds:
+        run_dir = cell.path(runs, seed)
+        if (run_dir / SUMMARY).exists():
+            have = recorded_protocol(run_dir)
+            differ = [k for k in COMPARED if have[k] is not None
+                      and have[k] != getattr(protocol, k)]
+            if differ:
+                k = differ[0]
+                raise BadProtocolError(
+                    f"run {run_dir} has {k} = {have[k]}, the protocol asks for "
+                    f"{getattr(protocol, k)}; delete it or point the protocol's runs at "
+                    "another folder")
+            continue
+        todo.append(seed)
+        if (run_dir / CHECKPOINT).exists():
+            ship[seed] = {n: (run_dir / n).read_bytes() for n in (CONFIG, METRICS, EVALS,
+                                                                    CHECKPOINT)
+                          if (run_dir / n).exists()}
+    return todo, ship
+
+
+def write_back(cell: Cell, runs: str | Path, files: dict[int, RunFiles]) -> None:
+    """Write a cell's returned run files into the runs folder: each file atomically, the
+    summary last (a run without it is incomplete), under the folders' locks."""
+    from offbench.fs import atomic_write
+    from offbench.train.runs import SUMMARY, locked
+
+    dirs = {seed: cell.path(runs, seed) for seed in files}
+    with locked(list(dirs.values())):
+        for seed, run_files in files.items():
+            for name, data in run_files.items():
+                if name != SUMMARY:
+                    atomic_write(dirs[seed] / name, data)
+            if SUMMARY in run_files:
+                atomic_write(dirs[seed] / SUMMARY, run_files[SUMMARY])

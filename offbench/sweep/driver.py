@@ -1,0 +1,192 @@
+"""The sweep driver: which cells still have work, handing them to a backend, retries,
+writing results back, and the plan a ``--dry-run`` prints.
+
+Only the driver touches the runs folder. A cell whose runs are all complete is skipped;
+one with checkpoints is resumed from them (the files are shipped with the task); a cell
+that fails (an error, a dead worker) is queued again until it has had ``1 + retries``
+attempts, and never stops the others.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from offbench.sweep.backend import Backend, Event
+from offbench.sweep.cells import Cell, Task, seed_text, standing, write_back
+
+
+@dataclasses.dataclass
+class CellState:
+    """One cell's life in a sweep (what the live view and the report show)."""
+
+    cell: Cell
+    status: str = "queued"  # queued | running | done | failed | complete (kept as it was)
+    attempts: int = 0
+    error: str | None = None
+    seconds: float = 0.0  # in the worker, over every attempt
+    load_s: float = 0.0
+    write_s: float = 0.0
+    train_s: float = 0.0  # of ``seconds``, training and evaluating (the summaries' wall)
+    done_updates: int = 0  # seed-updates of the current attempt so far
+    ship: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def seed_updates(self) -> int:
+        return self.cell.num_updates * len(self.cell.seeds)
+
+    def row(self) -> dict[str, Any]:
+        c = self.cell
+        return {"key": c.key, "algo": c.algo, "dataset": c.dataset, "seeds": list(c.seeds),
+                "grid": c.grid or None, "status": self.status, "attempts": self.attempts,
+                "error": self.error, "seconds": round(self.seconds, 3),
+                "load_s": round(self.load_s, 3), "write_s": round(self.write_s, 4),
+                "train_s": round(self.train_s, 3),
+                "seed_updates": self.seed_updates if self.status != "complete" else 0}
+
+
+def plan(cells: list[Cell], runs: str | Path) -> list[CellState]:
+    """Each cell narrowed to the seeds still to train (complete ones are kept)."""
+    states = []
+    for cell in cells:
+        todo, ship = standing(cell, runs)
+        if not todo:
+            states.append(CellState(cell, status="complete"))
+        else:
+            narrowed = dataclasses.replace(cell, seeds=tuple(todo))
+            states.append(CellState(narrowed, ship=ship))
+    return states
+
+
+def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[], Backend],
+             retries: int = 2, on_change: Callable[[list[CellState]], None] | None = None
+             ) -> dict[str, Any]:
+    """Run every queued cell to done or failed; returns the report (see :func:`report`)."""
+    started = time.perf_counter()
+    queue = deque(s for s in states if s.status == "queued")
+    by_key = {s.cell.key: s for s in states}
+    running: set[str] = set()
+    backend = make_backend() if queue else None
+    try:
+        while queue or running:
+            while queue and len(running) < backend.slots:
+                state = queue.popleft()
+                state.status, state.attempts, state.done_updates = \
+                    "running", state.attempts + 1, 0
+                backend.submit(Task(state.cell, state.ship, state.attempts))
+                running.add(state.cell.key)
+            for event in backend.poll(0.5):
+                _handle(event, by_key, running, queue, runs, retries)
+            if on_change:
+                on_change(states)
+    finally:
+        startup = list(getattr(backend, "startup_s", []) or [])
+        if backend is not None:
+            backend.close()
+    return report(states, runs, time.perf_counter() - started, startup)
+
+
+def _handle(event: Event, by_key: dict[str, CellState], running: set[str], queue: deque,
+            runs: str | Path, retries: int) -> None:
+    state = by_key.get(event.key)
+    if state is None:
+        return
+    if event.kind == "progress" and "updates" in event.data:
+        state.done_updates += event.data["updates"] * event.data["seeds"]
+    elif event.kind == "done":
+        t0 = time.perf_counter()
+        write_back(state.cell, runs, event.data.files)
+        state.write_s += time.perf_counter() - t0
+        state.seconds += event.data.seconds
+        state.load_s += event.data.load_s
+        state.train_s += max((s.get("wall_time_s") or 0.0
+                              for s in event.data.summaries), default=0.0)
+        state.status, state.error, state.done_updates = "done", None, state.seed_updates
+        running.discard(event.key)
+    elif event.kind == "failed":
+        state.error = str(event.data)
+        running.discard(event.key)
+        if state.attempts <= retries:
+            state.status = "queued"
+            queue.append(state)  # last: the other cells go first, a flaky one waits
+        else:
+            state.status = "failed"
+
+
+def report(states: list[CellState], runs: str | Path, wall_s: float,
+           startup_s: list[float] | None = None) -> dict[str, Any]:
+    """The sweep's JSON report: counts, each cell's row, throughput."""
+    counts = {k: sum(s.status == k for s in states)
+              for k in ("complete", "done", "failed", "queued", "running")}
+    trained = sum(s.seed_updates for s in states if s.status == "done")
+    return {"runs": str(runs), "cells": [s.row() for s in states], "counts": counts,
+            "seed_updates": trained, "wall_s": round(wall_s, 3),
+            "seed_updates_per_s": round(trained / wall_s, 1) if wall_s > 0 and trained else None,
+            "worker_startup_s": [round(x, 3) for x in startup_s or []],
+            "nothing_to_do": counts["complete"] == len(states)}
+
+
+# ---- the plan of a dry run: seed-updates and wall time from measured rates ------------
+
+CALIBRATION_UPDATES = 200
+
+
+def measured_rates(runs: str | Path, algos: list[str]) -> dict[str, float]:
+    """Per algorithm, seed-updates per wall second (training + evaluation) of its
+    complete runs under ``runs`` (any dataset), as their summaries recorded them."""
+    import json
+
+    from offbench.train.runs import SUMMARY
+
+    rates: dict[str, list[float]] = {}
+    for path in Path(runs).glob(f"**/seed*/{SUMMARY}"):
+        try:
+            s = json.loads(path.read_text())
+            rate = s["num_updates"] * s.get("stacked_seeds", 1) / s["wall_time_s"]
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+            continue
+        if s.get("algo") in algos:
+            rates.setdefault(s["algo"], []).append(rate)
+    return {a: sum(r) / len(r) for a, r in rates.items()}
+
+
+def calibrate(cell: Cell) -> float:
+    """Seed-updates per wall second of a short run of ``cell`` in a temp folder."""
+    import tempfile
+
+    from offbench.train.seeds import run_seeds
+
+    n = min(CALIBRATION_UPDATES, cell.num_updates)
+    settings = {**cell.settings, "num_updates": n, "eval_every": n,
+                "log_every": min(n, cell.settings.get("log_every", 100))}
+    with tempfile.TemporaryDirectory(prefix="offbench-calibrate-") as tmp:
+        t0 = time.perf_counter()
+        run_seeds(cell.algo, cell.dataset, list(cell.seeds), tmp, settings, quiet=True,
+                  workers=1)
+        return n * len(cell.seeds) / (time.perf_counter() - t0)
+
+
+def estimate(states: list[CellState], runs: str | Path, slots: int) -> dict[str, Any]:
+    """The dry run's plan: cells, seed-updates, and a wall time from measured rates
+    (complete runs' summaries, else a short calibration run per algorithm)."""
+    todo = [s for s in states if s.status == "queued"]
+    algos = sorted({s.cell.algo for s in todo})
+    rates = measured_rates(runs, algos)
+    sources = {a: "complete runs' summaries" for a in rates}
+    for algo in algos:
+        if algo not in rates:
+            rates[algo] = calibrate(next(s.cell for s in todo if s.cell.algo == algo))
+            sources[algo] = f"calibration run ({CALIBRATION_UPDATES} updates)"
+    seconds = sum(s.seed_updates / rates[s.cell.algo] for s in todo)
+    return {
+        "cells": [{**s.row(), "seeds_text": seed_text(s.cell.seeds)} for s in states],
+        "cells_to_run": len(todo), "cells_complete": len(states) - len(todo),
+        "seed_updates": sum(s.seed_updates for s in todo), "workers": slots,
+        "rates": {a: {"seed_updates_per_s": round(rates[a], 1), "source": sources[a]}
+                  for a in algos},
+        "estimated_wall_s": round(seconds / max(1, min(slots, len(todo) or 1)), 1),
+    }
