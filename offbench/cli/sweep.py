@@ -40,16 +40,21 @@ def sweep_cmd(
                                                 "the cores).")] = None,
     retries: Annotated[int, typer.Option("--retries", help="Attempts after a cell's first "
                                          "failure.")] = 2,
+    logger: Annotated[str | None, typer.Option("--logger", help="Loggers besides the JSONL "
+                                               "files, e.g. tensorboard (each run's tb/, "
+                                               "written back with its run files).")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan (cells, "
                                           "seed-updates, estimated wall time); train "
                                           "nothing.")] = False,
     no_tables: Annotated[bool, typer.Option("--no-tables", help="Skip the leaderboard and "
-                                            "Q-error tables after the cells.")] = False,
+                                            "Q-error tables and the website after the "
+                                            "cells.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
 ) -> None:
     """Train every cell (algorithm x dataset x seed group x grid point) a protocol file
-    names, into its runs folder, then build its leaderboard and Q-error tables.
+    names, into its runs folder, then build its leaderboard and Q-error tables and the
+    website, as `offbench leaderboard build` does.
 
     Complete runs are kept, interrupted ones resumed; a failed cell is retried
     and never stops the others. Rerunning a finished sweep trains nothing.
@@ -60,7 +65,9 @@ def sweep_cmd(
     from offbench.sweep import driver
     from offbench.sweep.protocol import cells_of, load_protocol
     from offbench.train import parse_seeds
+    from offbench.train.loggers import resolve_loggers
 
+    resolve_loggers(logger)  # an unknown name or a missing package: one line, before any cell
     if backend not in _BACKENDS:
         fail(f"--backend {backend!r}: choose one of {', '.join(_BACKENDS)}")
     if retries < 0 or (workers is not None and workers < 1):
@@ -77,7 +84,7 @@ def sweep_cmd(
 
     with SweepView(quiet or json_out) as view:
         result = driver.run_plan(states, proto.runs, lambda: _backend(backend, workers, address),
-                                 retries=retries, on_change=view.update)
+                                 retries=retries, on_change=view.update, logger=logger)
     failed = result["counts"]["failed"]
     if not failed and not no_tables and proto.tables is not None:
         result["tables"] = _build_tables(proto, datasets is not None)
@@ -118,6 +125,7 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
     from offbench.report.folders import mark_committed
     from offbench.report.leaderboard import build_leaderboards
     from offbench.report.qerror import run_qerror
+    from offbench.report.site import build_site
     from offbench.sweep.protocol import grid_points
 
     if proto.committed:
@@ -141,8 +149,10 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
         qerror.append(did)
     built = build_leaderboards(proto.runs, proto.tables, window=proto.window,
                                datasets=list(proto.datasets) if only_named else None)
+    site = build_site(proto.runs, built["out"], window=proto.window)  # as leaderboard build
     return {"out": str(proto.tables), "qerror": qerror, "qerror_kept": kept,
-            "leaderboards": built["datasets"], "written": len(built["written"])}
+            "leaderboards": built["datasets"], "written": len(built["written"]),
+            "site": site["index"]}
 
 
 def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:
@@ -193,7 +203,7 @@ def _summary(result: dict[str, Any]) -> None:
     if tables:
         console.print(Text(f"tables: {len(tables['leaderboards'])} leaderboard(s)"
                            + (f", Q error on {', '.join(tables['qerror'])}" if tables["qerror"]
-                              else "") + f" into {tables['out']}/"))
+                              else "") + f" into {tables['out']}/; website {tables['site']}"))
         if tables["qerror_kept"]:
             console.print(Text(f"Q-error tables kept as they were (runs without checkpoints): "
                                f"{', '.join(tables['qerror_kept'])}"))

@@ -71,7 +71,8 @@ def seed_text(seeds) -> str:
     return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else str(r[0]) for r in parts)
 
 
-# One seed's run files: file name -> bytes (config, metrics, evals, checkpoint, summary).
+# One seed's run files: name -> bytes (config, metrics, evals, checkpoint, summary, and a
+# logger's files by their path in the run folder, e.g. "tb/events.out.tfevents...").
 RunFiles = dict[str, bytes]
 
 
@@ -82,6 +83,7 @@ class Task:
     cell: Cell
     files: dict[int, RunFiles]
     attempt: int = 1
+    logger: str | None = None  # run_seeds(logger=): e.g. "tensorboard" (changes no number)
 
 
 @dataclasses.dataclass
@@ -105,7 +107,7 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
             _unpack(cell.path(tmp, seed), files)
         summaries = run_seeds(cell.algo, cell.dataset, list(cell.seeds), cell.root(tmp),
                               dict(cell.settings), resume=True, quiet=True, workers=1,
-                              report=_faulty(cell, report))
+                              report=_faulty(cell, report), logger=task.logger)
         files = {seed: _pack(cell.path(tmp, seed)) for seed in cell.seeds}
     for s in summaries:
         s.pop("run_dir", None)  # a temp path, gone now
@@ -121,16 +123,24 @@ def _scratch_root() -> str | None:
 
 
 def _unpack(run_dir: Path, files: RunFiles) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
+        (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
         (run_dir / name).write_bytes(data)
 
 
 def _pack(run_dir: Path) -> RunFiles:
+    """The run files, and the TensorBoard logger's event file (``tb/``) when it wrote one:
+    the driver writes it back beside the JSONL it copies."""
+    from offbench.train.loggers import TB_DIR
     from offbench.train.runs import RUN_FILES
 
-    return {name: (run_dir / name).read_bytes() for name in RUN_FILES
-            if (run_dir / name).exists()}
+    files = {name: (run_dir / name).read_bytes() for name in RUN_FILES
+             if (run_dir / name).exists()}
+    tb = run_dir / TB_DIR
+    if tb.is_dir():
+        files.update({f"{TB_DIR}/{p.name}": p.read_bytes() for p in sorted(tb.iterdir())
+                      if p.is_file()})
+    return files
 
 
 # ---- a worker's dataset cache --------------------------------------------------------
@@ -152,8 +162,7 @@ def cache_datasets() -> None:
 
     def cached(dataset_id: str, download: bool = True, remote: str | None = None):
         _fault_on_load(dataset_id)
-        key = (dataset_id, remote, os.environ.get("OFFBENCH_HOME"),
-               os.environ.get("MINARI_DATASETS_PATH"))  # the same id in another store differs
+        key = _cache_key(dataset_id, remote)
         if key not in _DATASETS:
             t0 = time.perf_counter()
             _DATASETS[key] = load(dataset_id, download=download, remote=remote)
@@ -162,6 +171,23 @@ def cache_datasets() -> None:
 
     cached.__wrapped__ = load
     data.load_dataset = cached
+
+
+def _cache_key(dataset_id: str, remote: str | None = None) -> tuple:
+    # the same id in another store (home, Minari folder, mirror) is another dataset
+    return (dataset_id, remote, os.environ.get("OFFBENCH_HOME"),
+            os.environ.get("MINARI_DATASETS_PATH"))
+
+
+def has_dataset(dataset_id: str) -> bool:
+    """Whether this worker's cache holds ``dataset_id`` (for the current store)."""
+    return _cache_key(dataset_id) in _DATASETS
+
+
+def offer_dataset(dataset_id: str, dataset: Any) -> None:
+    """Put a dataset loaded elsewhere (the Ray driver's, shipped through the object store)
+    in this worker's cache, as if this worker had loaded it from its own store."""
+    _DATASETS[_cache_key(dataset_id)] = dataset
 
 
 def _fault_on_load(dataset_id: str) -> None:
@@ -237,5 +263,19 @@ def write_back(cell: Cell, runs: str | Path, files: dict[int, RunFiles]) -> None
             for name, data in run_files.items():
                 if name != SUMMARY:
                     atomic_write(dirs[seed] / name, data)
+            _drop_stale_logs(dirs[seed], run_files)
             if SUMMARY in run_files:
                 atomic_write(dirs[seed] / SUMMARY, run_files[SUMMARY])
+
+
+def _drop_stale_logs(run_dir: Path, run_files: RunFiles) -> None:
+    """A logger's earlier event files in the run folder (an earlier, interrupted run):
+    the returned one was rebuilt from the whole JSONL, so they would repeat updates."""
+    from offbench.train.loggers import TB_DIR
+
+    if not any(name.startswith(f"{TB_DIR}/") for name in run_files):
+        return
+    for path in (run_dir / TB_DIR).iterdir():
+        if path.is_file() and f"{TB_DIR}/{path.name}" not in run_files \
+                and "tfevents" in path.name:
+            path.unlink(missing_ok=True)

@@ -63,9 +63,10 @@ def plan(cells: list[Cell], runs: str | Path) -> list[CellState]:
 
 
 def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[], Backend],
-             retries: int = 2, on_change: Callable[[list[CellState]], None] | None = None
-             ) -> dict[str, Any]:
-    """Run every queued cell to done or failed; returns the report (see :func:`report`)."""
+             retries: int = 2, on_change: Callable[[list[CellState]], None] | None = None,
+             logger: str | None = None) -> dict[str, Any]:
+    """Run every queued cell to done or failed; returns the report (see :func:`report`).
+    ``logger``: each cell's loggers besides the JSONL (``run_seeds(logger=)``)."""
     started = time.perf_counter()
     queue = deque(s for s in states if s.status == "queued")
     by_key = {s.cell.key: s for s in states}
@@ -77,7 +78,7 @@ def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[
                 state = queue.popleft()
                 state.status, state.attempts, state.done_updates = \
                     "running", state.attempts + 1, 0
-                backend.submit(Task(state.cell, state.ship, state.attempts))
+                backend.submit(Task(state.cell, state.ship, state.attempts, logger))
                 running.add(state.cell.key)
             for event in backend.poll(0.5):
                 _handle(event, by_key, running, queue, runs, retries)
@@ -85,9 +86,13 @@ def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[
                 on_change(states)
     finally:
         startup = list(getattr(backend, "startup_s", []) or [])
+        costs = getattr(backend, "costs", None)  # a backend's own per-cell costs, if it has
         if backend is not None:
             backend.close()
-    return report(states, runs, time.perf_counter() - started, startup)
+    result = report(states, runs, time.perf_counter() - started, startup)
+    if costs:
+        result["backend_costs"] = costs
+    return result
 
 
 def _handle(event: Event, by_key: dict[str, CellState], running: set[str], queue: deque,
