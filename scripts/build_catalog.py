@@ -13,7 +13,10 @@ time of each collection.
 
 ``--update`` collects just the named ids and merges them into the existing ``datasets/``: the
 other entries' files stay byte for byte, their catalog entries only gain fields (such as
-``superseded_by``), and ``index.json``, ``catalog.json`` and ``README.md`` are rewritten whole.
+``superseded_by``) and have their derived fields (data statistics, notes) recomputed from
+those same files, and ``index.json``, ``catalog.json`` and ``README.md`` are rewritten whole.
+A dataset's ``mean_return`` is over its complete episodes (``Dataset.episode_summary``), not
+counting the episode the collection budget cut.
 
 Collections are seeded: on the same machine and package versions a rerun gives the same bytes.
 """
@@ -71,6 +74,31 @@ for _name, _policy, _steps, _opts in GRID_RECIPES:
             f"offbench collect --env {_env} --policy {_policy} --steps {_steps} --seed 0 "
             f"--id offbench/gridworld/{_name}{_suffix}-v1{_opts}"
         )
+# Issue 15: LunarLander-v3 (Box2D; `pip install 'offbench[box2d]'`) at the four levels, and
+# two MiniGrid tasks (`pip install 'offbench[minigrid]'`) seen through their symbolic 7x7x3
+# uint8 image alone (offbench's registered image-only ids, which evaluation makes again):
+# the DQN+RND explorer's data and random data. Budgets keep each collection within minutes
+# on one core.
+NEW_ENV_COMMANDS = [
+    "offbench collect --env LunarLander-v3 --policy dqlrnd --steps 100000 --seed 0 "
+    "--id offbench/lunarlander/dqlrnd-v0",
+    "offbench collect --env LunarLander-v3 --policy random --steps 50000 --seed 0 "
+    "--id offbench/lunarlander/random-v0",
+    "offbench collect --env LunarLander-v3 --policy expert --steps 50000 --seed 0 "
+    "--id offbench/lunarlander/expert-v0",
+    "offbench collect --env LunarLander-v3 --policy medium --steps 50000 --seed 0 "
+    "--id offbench/lunarlander/medium-v0",
+]
+MINIGRID = [("offbench/MiniGrid-DoorKey-5x5-image-v0", "minigrid-doorkey5x5"),
+            ("offbench/MiniGrid-FourRooms-image-v0", "minigrid-fourrooms")]
+for _env, _ns in MINIGRID:
+    NEW_ENV_COMMANDS += [
+        f"offbench collect --env {_env} --policy dqlrnd --steps 100000 --seed 0 "
+        f"--id offbench/{_ns}/dqlrnd-v0",
+        f"offbench collect --env {_env} --policy random --steps 50000 --seed 0 "
+        f"--id offbench/{_ns}/random-v0",
+    ]
+COMMANDS += NEW_ENV_COMMANDS
 # id -> (the id that replaces it, why); recorded in the catalog, the files stay as they are
 SUPERSEDED = {
     "offbench/gridworld/random-v0": (
@@ -201,12 +229,10 @@ def extra_fields(did: str, entry: dict) -> dict:
 def catalog_entry(command: str, did: str, index_entry: dict, timings: dict) -> dict:
     from gymnasium.envs.registration import parse_env_id
 
-    from offbench.collect.refscores import normalized
     from offbench.data import store
 
     ds = store.load_installed(did)
     meta = index_entry["metadata"]
-    rets = ds.episode_returns
     refs = {k: meta[k] for k in ("ref_min_score", "ref_min_source", "ref_max_score",
                                  "ref_max_source")}
     entry = {
@@ -219,17 +245,38 @@ def catalog_entry(command: str, did: str, index_entry: dict, timings: dict) -> d
         "files": {store.DATA_FILE: index_entry["files"][store.DATA_FILE]},
         "manifest": index_entry["files"][store.MANIFEST],
         **refs,
-        "mean_return": round(float(rets.mean()), 3),
-        "normalized_mean_return": round(normalized(float(rets.mean()), refs), 2),
+        **data_stats(ds, refs),
         "command": command,
         "collect_seconds": timings.get(did),
         "offbench_version": meta.get("versions", {}).get("offbench"),
         "metadata": meta,
     }
     entry.update(extra_fields(did, entry))
-    print(f"{did:40s} {ds.num_episodes:6d} ep  mean {rets.mean():9.2f}  "
+    print(f"{did:40s} {ds.num_episodes:6d} ep  mean {entry['mean_return']:9.2f}  "
           f"size {index_entry['files']['data.h5']['size']:>9,}", flush=True)
     return entry
+
+
+def data_stats(ds, refs: dict) -> dict:
+    """The data's mean return over complete episodes (``Dataset.episode_summary``): the
+    episode a collection budget cut short is no policy's whole return, so it stays out."""
+    from offbench.collect.refscores import normalized
+
+    mean = ds.episode_summary()["mean_return"]
+    if mean is None:  # no complete episode at all: every episode is a fragment
+        mean = float(ds.episode_returns.mean())
+    return {"mean_return": round(mean, 3),
+            "normalized_mean_return": round(normalized(mean, refs), 2)}
+
+
+def bundled_stats(out: Path, did: str, entry: dict) -> dict:
+    """``data_stats`` of an entry kept from ``out``, read from its bundled (checked) file."""
+    from offbench.data.hdf5 import read_checked
+    from offbench.data.store import dataset_from_arrays
+
+    arrays, meta, obs_space, act_space = read_checked(out / entry["files"]["data.h5"]["path"])
+    ds = dataset_from_arrays(did, arrays, obs_space, act_space, meta)
+    return data_stats(ds, {k: entry[k] for k in ("ref_min_score", "ref_max_score")})
 
 
 def old_files(out: Path) -> tuple[dict, dict]:
@@ -268,8 +315,10 @@ def build(commands: list[str], update: list[str], timings: dict, staging: Path,
         catalog["datasets"][did] = catalog_entry(by_id[did], did, index["datasets"][did],
                                                  timings)
     for did, entry in catalog["datasets"].items():
-        if did not in ids:  # kept as it was; only fields are added
-            entry.update({k: v for k, v in extra_fields(did, entry).items() if k not in entry})
+        if did not in ids:  # its files kept as they were: fields are added, and the data
+            # statistics recomputed from those files (their definition was fixed in issue 15)
+            entry.update(bundled_stats(out, did, entry))
+            entry.update(extra_fields(did, entry))
     atomic_write(staging / "catalog.json", json.dumps(catalog, indent=2, sort_keys=True) + "\n")
     order = [parse_command(c)["dataset_id"] for c in COMMANDS]
     ordered = {d: catalog["datasets"][d] for d in order if d in catalog["datasets"]}

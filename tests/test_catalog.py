@@ -26,6 +26,13 @@ STANDARD = [
     f"offbench/gridworld/{kind}{encoding}-v1"
     for kind in ("partial", "full", "narrow")
     for encoding in ("", "-rowcol")
+] + [
+    # issue 15: LunarLander (the box2d extra) and MiniGrid's symbolic image (minigrid)
+    f"offbench/lunarlander/{level}-v0" for level in ("dqlrnd", "random", "medium", "expert")
+] + [
+    f"offbench/{env}/{level}-v0"
+    for env in ("minigrid-doorkey5x5", "minigrid-fourrooms")
+    for level in ("dqlrnd", "random")
 ]
 
 
@@ -61,7 +68,9 @@ def test_whole_bundled_mirror_is_under_40_mb():
 
 
 def test_reference_scores_in_the_catalog_are_offbench_s_own():
-    for env_id in ("CartPole-v1", "MountainCar-v0", "Acrobot-v1"):
+    for env_id in ("CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3",
+                   "offbench/MiniGrid-DoorKey-5x5-image-v0",
+                   "offbench/MiniGrid-FourRooms-image-v0"):
         refs = reference_scores(env_id)
         for did, entry in ENTRIES.items():
             if entry["env_id"] == env_id:
@@ -76,8 +85,9 @@ def test_every_standard_dataset_downloads_from_the_bundled_mirror_and_verifies()
         check_dataset(ds)
         assert len(ds) == ENTRIES[did]["total_steps"]
         assert ds.num_episodes == ENTRIES[did]["total_episodes"]
-        assert float(ds.episode_returns.mean()) == pytest.approx(ENTRIES[did]["mean_return"],
-                                                                 abs=1e-3)
+        # over complete episodes: the one the collection budget cut is no policy's return
+        assert ds.episode_summary()["mean_return"] == pytest.approx(
+            ENTRIES[did]["mean_return"], abs=1e-3)
         assert (path / "data.h5").read_bytes() == (ROOT / ENTRIES[did]["files"]["data.h5"]["path"]).read_bytes()
 
 

@@ -282,3 +282,51 @@ def test_one_step_samples_are_fragments_not_a_cut_episode():
     # a one-step sample is complete only if it enters the goal; the rest are fragments
     assert s["complete_episodes"] == int(ended.sum()) and s["cut_episodes"] == []
     assert s["fragment_episodes"] == 300 - int(ended.sum()) > 0
+
+
+# ---- native observation dtypes (issue 15) -------------------------------------------
+
+
+def _image_arrays(dtype=np.uint8):
+    """Two episodes of 7x7x3 images holding MiniGrid-like codes (0..10)."""
+    from offbench.collect.recorder import EpisodeRecorder
+
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 11, (7, 7, 7, 3)).astype(dtype)
+    rec = EpisodeRecorder()
+    rec.reset(frames[0])
+    rec.step(0, 0.0, frames[1], False, False)
+    rec.step(1, 0.9, frames[2], True, False)
+    rec.reset(frames[3])
+    for i in (4, 5, 6):
+        rec.step(2, 0.0, frames[i], False, i == 6)
+    return rec.arrays(), frames
+
+
+def test_recorder_keeps_integer_images_and_stores_floats_as_float32():
+    arrays, frames = _image_arrays()
+    assert arrays["observations"].dtype == np.uint8
+    assert arrays["observations"].shape == (5, 7, 7, 3)
+    np.testing.assert_array_equal(arrays["observations"], frames[[0, 1, 3, 4, 5]])
+    np.testing.assert_array_equal(arrays["final_observations"], frames[[2, 6]])
+    as_float64, _ = _image_arrays(np.float64)
+    assert as_float64["observations"].dtype == np.float32  # as every dataset so far
+
+
+def test_uint8_images_stay_uint8_in_the_file_and_in_memory():
+    import gymnasium as gym
+    import h5py
+
+    arrays, frames = _image_arrays()
+    space = gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)
+    folder = store.write_dataset("t/images/uint8-v0", arrays, observation_space=space,
+                                 action_space=gym.spaces.Discrete(7))
+    with h5py.File(folder / store.DATA_FILE) as f:
+        assert f["observations"].dtype == np.uint8 and f["observations"].shape == (5, 7, 7, 3)
+        assert f["final_observations"].dtype == np.uint8
+    ds = offbench.load_dataset("t/images/uint8-v0")
+    check_dataset(ds)
+    assert ds.observations.dtype == ds.next_observations.dtype == np.uint8
+    assert ds.obs_shape == (7, 7, 3) and ds.observation_space == space
+    # exact next observations, the final one of each episode from the stored finals
+    np.testing.assert_array_equal(ds.next_observations, frames[[1, 2, 4, 5, 6]])

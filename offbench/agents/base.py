@@ -51,17 +51,25 @@ class Transitions:
 
     @classmethod
     def from_dataset(cls, dataset, device: str | torch.device = "cpu") -> Transitions:
-        """Flatten observations and move a :class:`~offbench.data.dataset.Dataset` to ``device``."""
+        """Flatten observations and move a :class:`~offbench.data.dataset.Dataset` to ``device``.
+
+        Observations travel in their native dtype (a uint8 image is a quarter of the bytes)
+        and become float32 on the device, as they are: no /255, since MiniGrid's symbolic
+        image holds small integer codes, not pixel intensities. Float data is unchanged.
+        """
         n = len(dataset)
 
         def t(x, dtype):
             return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
 
+        def obs(x):
+            return torch.as_tensor(np.asarray(x).reshape(n, -1), device=device).to(torch.float32)
+
         return cls(
-            obs=t(dataset.observations.reshape(n, -1), torch.float32),
+            obs=obs(dataset.observations),
             actions=t(dataset.actions, torch.int64),
             rewards=t(dataset.rewards, torch.float32),
-            next_obs=t(dataset.next_observations.reshape(n, -1), torch.float32),
+            next_obs=obs(dataset.next_observations),
             terminated=t(dataset.terminations, torch.float32),
         )
 
@@ -189,7 +197,9 @@ class NetAgent:
         return net.to(self.device)
 
     def _obs(self, obs: Tensor | np.ndarray) -> Tensor:
-        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        """Observations (any shape and dtype, e.g. uint8 N x 7x7x3) as flat float32 rows on
+        the device, values as they are."""
+        x = torch.as_tensor(obs, device=self.device).to(torch.float32)
         if self.stack_size is None:
             return x.reshape(x.shape[0], -1)
         return x.reshape(self.stack_size, x.shape[1], -1)  # (S, N, ...) -> (S, N, obs_dim)

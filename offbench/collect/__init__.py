@@ -192,6 +192,26 @@ def _metadata(env, policy: str, seed: int, command: str, recipe: dict) -> dict[s
     return meta
 
 
+def _check_flat_space(env) -> None:
+    """Datasets hold one array per observation: a Dict space (MiniGrid's own) is refused,
+    naming offbench's image-only variant where there is one."""
+    import gymnasium
+
+    if isinstance(env.observation_space, gymnasium.spaces.Box | gymnasium.spaces.Discrete):
+        return
+    from offbench.envs import MINIGRID_VARIANTS
+
+    env.close()
+    ours = [k for k, (v, _) in MINIGRID_VARIANTS.items() if v == env.spec.id]
+    hint = (f"collect on {ours[0]}, its symbolic image alone" if ours else
+            "wrap the env so it emits one array (e.g. minigrid.wrappers.ImgObsWrapper) and "
+            "register it with Gymnasium")
+    raise InvalidInputError(
+        f"{env.spec.id} has observation space {type(env.observation_space).__name__}, not a "
+        f"Box or Discrete array; {hint}"
+    )
+
+
 def collect(
     env_id: str,
     policy: str,
@@ -214,6 +234,7 @@ def collect(
     fn = get_policy(policy)
     given = parse_options(policy, options_of(fn), options or {})
     env = make_env(env_id)
+    _check_flat_space(env)
     recorder = EpisodeRecorder()
     episodes = 0
 

@@ -37,7 +37,8 @@ from offbench.collect.recorder import EpisodeRecorder
 from offbench.fs import atomic_write
 
 # Online training budget of the expert run per env (env steps), as rl-baselines3-zoo's.
-EXPERT_TRAIN_STEPS = {"CartPole-v1": 60_000, "MountainCar-v0": 150_000, "Acrobot-v1": 100_000}
+EXPERT_TRAIN_STEPS = {"CartPole-v1": 60_000, "MountainCar-v0": 150_000, "Acrobot-v1": 100_000,
+                      "LunarLander-v3": 100_000}
 EXPERT_RND_WEIGHTS = {"MountainCar-v0": 1.0}
 MEDIUM_TOLERANCE = 10.0  # normalized points around half the expert's score
 CACHE_FORMAT = 3  # 3: evaluations on envs.evaluate's eval_seed(seed)

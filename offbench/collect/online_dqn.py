@@ -115,10 +115,17 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "Acrobot-v1": dict(lr=6.3e-4, hidden=128, batch_size=128, buffer_size=50_000,
                        learning_starts=1_000, train_freq=2, target_update=250,
                        eps_fraction=0.12, eps_end=0.05),
+    # zoo: lr 6.3e-4, batch 128, buffer 50k, target every 250 steps, net 256x256,
+    # exploration 0.12 -> 0.1; one gradient step per 2 env steps (zoo: one per step) to fit
+    # a collection into minutes on one core.
+    "LunarLander-v3": dict(lr=6.3e-4, hidden=256, batch_size=128, buffer_size=50_000,
+                           learning_starts=1_000, train_freq=2, target_update=250,
+                           eps_fraction=0.12, eps_end=0.1),
 }
 # The explorer's RND weight per env when the caller gives none: the bonus is scaled to unit
 # std, so it is comparable to one step of env reward.
-RND_WEIGHTS = {"CartPole-v1": 0.1, "MountainCar-v0": 1.0, "Acrobot-v1": 0.1}
+RND_WEIGHTS = {"CartPole-v1": 0.1, "MountainCar-v0": 1.0, "Acrobot-v1": 0.1,
+               "LunarLander-v3": 0.1}
 
 # The agent never copies its target on its own (the copy follows env steps, below).
 _NO_OWN_COPY = 2**62
@@ -231,9 +238,10 @@ class Replay:
         self.size, self.pos, self.full = size, 0, False
 
     def add(self, obs, action, reward, next_obs, terminated) -> None:
+        """One transition; an image observation (7x7x3) is stored flat, as agents see it."""
         i = self.pos
-        self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
-        self.next_obs[i], self.terms[i] = next_obs, terminated
+        self.obs[i], self.actions[i], self.rewards[i] = np.reshape(obs, -1), action, reward
+        self.next_obs[i], self.terms[i] = np.reshape(next_obs, -1), terminated
         self.pos = (i + 1) % self.size
         self.full = self.full or self.pos == 0
 

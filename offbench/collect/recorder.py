@@ -1,8 +1,15 @@
-"""Records environment steps, episode by episode, into the flat on-disk layout."""
+"""Records environment steps, episode by episode, into the flat on-disk layout.
+
+Observations keep their native dtype and shape: a uint8 image (MiniGrid's 7x7x3 view) stays
+uint8, so a dataset holds what the env emitted and is a quarter of the float32 size.
+Float observations are stored as float32 (what every classic-control env emits anyway).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+from offbench.data.dataset import native_observations as native
 
 
 class EpisodeRecorder:
@@ -69,11 +76,12 @@ class EpisodeRecorder:
         if not self._actions:
             raise RuntimeError("no transitions were recorded")
         return {
-            "observations": np.stack(self._obs).astype(np.float32),
+            "observations": native(np.stack(self._obs)),
             "actions": np.asarray(self._actions, dtype=np.int64),
             "rewards": np.asarray(self._rewards, dtype=np.float32),
             "terminations": np.asarray(self._term, dtype=bool),
             "truncations": np.asarray(self._trunc, dtype=bool),
             "episode_starts": np.asarray(self._starts, dtype=np.int64),
-            "final_observations": np.stack(self._finals).astype(np.float32),
+            "final_observations": native(np.stack(self._finals)),
         }
+

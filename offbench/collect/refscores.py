@@ -22,11 +22,22 @@ _ZOO = (
     "rl-baselines3-zoo DQN, mean_reward {score} over {episodes} evaluation episodes, "
     "benchmark.md (https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/benchmark.md)"
 )
+_MINIGRID = (
+    "MiniGrid's documented reward, 1 - 0.9 * (step_count / max_steps) on reaching the goal "
+    "and 0 otherwise (https://minigrid.farama.org/environments/minigrid/{page}/): its "
+    "supremum 1, an upper bound no episode attains (the optimum depends on the seeded layout)"
+)
 # env id -> (expert return, where it comes from)
 EXPERT_REFERENCES: dict[str, tuple[float, str]] = {
     "CartPole-v1": (500.0, "maximum return of CartPole-v1 (+1 per step, 500-step time limit)"),
     "MountainCar-v0": (-100.849, _ZOO.format(score=-100.849, episodes=1487)),
     "Acrobot-v1": (-76.639, _ZOO.format(score=-76.639, episodes=1932)),
+    "LunarLander-v3": (200.0, (
+        "the conventional 'solved' threshold of LunarLander: 'An episode is considered a "
+        "solution if it scores at least 200 points' (Gymnasium's documentation, "
+        "https://gymnasium.farama.org/environments/box2d/lunar_lander/)")),
+    "offbench/MiniGrid-DoorKey-5x5-image-v0": (1.0, _MINIGRID.format(page="DoorKeyEnv")),
+    "offbench/MiniGrid-FourRooms-image-v0": (1.0, _MINIGRID.format(page="FourRoomsEnv")),
 }
 
 

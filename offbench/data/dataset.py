@@ -32,10 +32,10 @@ class Dataset:
     """
 
     id: str
-    observations: np.ndarray  # (N, *obs_shape) float32
+    observations: np.ndarray  # (N, *obs_shape) float32, or native ints (uint8 images)
     actions: np.ndarray  # (N,) int64
     rewards: np.ndarray  # (N,) float32
-    next_observations: np.ndarray  # (N, *obs_shape) float32
+    next_observations: np.ndarray  # (N, *obs_shape), the dtype of observations
     terminations: np.ndarray  # (N,) bool
     truncations: np.ndarray  # (N,) bool
     episode_starts: np.ndarray  # (E,) int64
@@ -145,6 +145,12 @@ class Dataset:
         if lo is None or hi is None or hi == lo:
             return None
         return 100.0 * (np.asarray(ret, dtype=np.float64) - lo) / (hi - lo)
+
+
+def native_observations(obs: np.ndarray) -> np.ndarray:
+    """Observations as offbench stores them: floats as float32 (what classic-control envs
+    emit), integers and booleans in their own dtype (a uint8 image stays uint8)."""
+    return obs.astype(np.float32) if obs.dtype.kind == "f" else obs
 
 
 def next_observations_from(

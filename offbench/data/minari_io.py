@@ -5,6 +5,9 @@ hidden staging folder under Minari's root and renamed into place, so a failed or
 export leaves nothing half-made. Import reads any local Minari dataset with a discrete action
 space through ``minari.load_dataset``, checks every episode (shapes, dtypes, lengths) and
 flattens them into offbench's arrays; a foreign dataset that cannot be read says why.
+Observations keep their native dtype (uint8 stays uint8; floats become float32), so a uint8
+dataset round-trips bit for bit; a Dict observation space is flattened as
+:class:`DictFlattening` documents.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 
 from offbench import fs
 from offbench.data.dataset import Dataset
+from offbench.data.dataset import native_observations as native
 from offbench.data.integrity import check_dataset
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
 
@@ -273,18 +277,23 @@ def load_minari(minari_id: str) -> Dataset:
             f"Minari dataset {minari_id} has action space {mds.action_space}, not Discrete; "
             "offbench handles discrete-action datasets only"
         )
-    if not isinstance(mds.observation_space, gym.spaces.Box):
+    flat = DictFlattening(mds.observation_space, minari_id) \
+        if isinstance(mds.observation_space, gym.spaces.Dict) else None
+    if flat is None and not isinstance(mds.observation_space, gym.spaces.Box):
         raise InvalidInputError(
             f"Minari dataset {minari_id} has observation space {mds.observation_space}; "
-            "offbench needs a flat Box observation space"
+            "offbench reads a Box, or a Dict of Box / Discrete / Text entries"
         )
-    arrays = _read_episodes(mds, minari_id)
+    arrays = _read_episodes(mds, minari_id, flat)
+    meta = _metadata(mds, minari_id)
+    if flat is not None:
+        meta["observation_flattening"] = flat.record()
     ds = Dataset(
         id=minari_id,
         **arrays,
-        observation_space=mds.observation_space,
+        observation_space=flat.space if flat is not None else mds.observation_space,
         action_space=mds.action_space,
-        metadata=_metadata(mds, minari_id),
+        metadata=meta,
     )
     try:
         check_dataset(ds)
@@ -303,8 +312,85 @@ def _damaged(minari_id: str, what: str, exc: BaseException | None = None) -> Dam
     )
 
 
-def _read_episodes(mds, minari_id: str) -> dict[str, np.ndarray]:
-    obs_shape = tuple(mds.observation_space.shape)
+class DictFlattening:
+    """How a Dict observation space becomes one flat array (the documented order).
+
+    - Keys in sorted order (Gymnasium's own order for a Dict built from a plain dict).
+    - Numeric entries are kept: a Box is flattened (C order), a Discrete is one column
+      holding its integer; they are concatenated in key order, so key k occupies columns
+      ``offset:offset+size`` (MiniGrid: ``direction`` column 0, ``image`` columns 1-147).
+    - Text entries (MiniGrid's ``mission``) are dropped; any other entry is refused.
+    - dtype: uint8 when every kept entry fits in uint8 (a uint8 Box, a Discrete with values
+      in 0..255), so MiniGrid's image stays uint8 beside its direction; otherwise float32
+      (an int64 Discrete next to a float Box is then exact up to 2**24).
+
+    The dataset's metadata records it (``observation_flattening``: kept keys with offsets,
+    sizes, shapes and dtypes, dropped keys, the result dtype).
+    """
+
+    def __init__(self, space: gym.spaces.Dict, minari_id: str) -> None:
+        self.kept: list[dict] = []
+        self.dropped: list[str] = []
+        lows, highs, offset = [], [], 0
+        for key in sorted(space.spaces):
+            sub = space.spaces[key]
+            if isinstance(sub, gym.spaces.Text):
+                self.dropped.append(key)
+                continue
+            if isinstance(sub, gym.spaces.Box):
+                low, high, shape = sub.low.reshape(-1), sub.high.reshape(-1), sub.shape
+            elif isinstance(sub, gym.spaces.Discrete):
+                low = np.array([sub.start])
+                high, shape = low + sub.n - 1, ()
+            else:
+                raise InvalidInputError(
+                    f"Minari dataset {minari_id}: observation key '{key}' is a "
+                    f"{type(sub).__name__}; offbench flattens Box and Discrete entries and "
+                    "drops Text ones only")
+            size = int(np.prod(shape, dtype=np.int64))
+            self.kept.append({"key": key, "offset": offset, "size": size, "shape": list(shape),
+                              "dtype": str(np.dtype(sub.dtype))})
+            lows.append(low.astype(np.float64))
+            highs.append(high.astype(np.float64))
+            offset += size
+        if not self.kept:
+            raise InvalidInputError(f"Minari dataset {minari_id}: its Dict observation space "
+                                    "holds no numeric entry to learn from")
+        low, high = np.concatenate(lows), np.concatenate(highs)
+        fits = all(k["dtype"] == "uint8" for k, s in zip(self.kept, self._subs(space),
+                                                          strict=True)
+                   if isinstance(s, gym.spaces.Box))
+        fits = fits and low.min() >= 0 and high.max() <= 255
+        self.dtype = np.dtype(np.uint8 if fits else np.float32)
+        self.space = gym.spaces.Box(low.astype(self.dtype), high.astype(self.dtype),
+                                    (offset,), self.dtype)
+
+    def _subs(self, space: gym.spaces.Dict) -> list:
+        return [space.spaces[k["key"]] for k in self.kept]
+
+    def record(self) -> dict:
+        return {"order": "sorted keys; Box flattened in C order, Discrete as one column",
+                "kept": self.kept, "dropped": self.dropped, "dtype": str(self.dtype)}
+
+    def __call__(self, observations, t: int, bad) -> np.ndarray:
+        """One episode's (t+1) Dict observations as a (t+1, D) array."""
+        if not isinstance(observations, dict):
+            raise bad(f"has observations of type {type(observations).__name__}, not a dict")
+        parts = []
+        for k in self.kept:
+            a = np.asarray(observations.get(k["key"]))
+            want = (t + 1, *k["shape"])
+            if a.dtype.kind not in "biu" + ("f" if self.dtype.kind == "f" else "") \
+                    or a.shape != want:
+                raise bad(f"has '{k['key']}' observations of shape {a.shape} and dtype "
+                          f"{a.dtype}, expected {want} {k['dtype']}")
+            parts.append(a.reshape(t + 1, -1).astype(self.dtype))
+        return np.concatenate(parts, axis=1)
+
+
+def _read_episodes(mds, minari_id: str, flat: DictFlattening | None = None
+                   ) -> dict[str, np.ndarray]:
+    obs_shape = tuple((flat.space if flat is not None else mds.observation_space).shape)
     cols: dict[str, list] = {k: [] for k in ("obs", "nxt", "act", "rew", "term", "trunc")}
     starts, n = [], 0
     episodes = iter(mds.iterate_episodes())
@@ -316,7 +402,7 @@ def _read_episodes(mds, minari_id: str) -> dict[str, np.ndarray]:
         except _READ_ERRORS as exc:
             raise _damaged(minari_id, f"episode {i} cannot be read", exc) from None
         t = _episode_into(ep, obs_shape, cols,
-                          lambda what, i=i: _damaged(minari_id, f"episode {i} {what}"))
+                          lambda what, i=i: _damaged(minari_id, f"episode {i} {what}"), flat)
         starts.append(n)
         n += t
     if n == 0:
@@ -332,7 +418,8 @@ def _read_episodes(mds, minari_id: str) -> dict[str, np.ndarray]:
     }
 
 
-def _episode_into(ep, obs_shape: tuple, cols: dict[str, list], bad) -> int:
+def _episode_into(ep, obs_shape: tuple, cols: dict[str, list], bad,
+                  flat: DictFlattening | None = None) -> int:
     """Check one episode's arrays and append them to ``cols``; returns its length."""
     act = np.asarray(ep.actions)
     t = len(act)
@@ -340,7 +427,7 @@ def _episode_into(ep, obs_shape: tuple, cols: dict[str, list], bad) -> int:
         raise bad(f"has {act.dtype} actions, not integers (a Discrete space's actions)")
     if act.size != t:
         raise bad(f"has actions of shape {act.shape}, expected ({t},)")
-    obs = np.asarray(ep.observations)
+    obs = flat(ep.observations, t, bad) if flat is not None else np.asarray(ep.observations)
     if obs.dtype.kind not in "biuf" or obs.shape != (t + 1, *obs_shape):
         raise bad(f"has observations of shape {obs.shape} and dtype {obs.dtype}, expected "
                   f"{(t + 1, *obs_shape)} numbers for {t} actions")
@@ -351,8 +438,9 @@ def _episode_into(ep, obs_shape: tuple, cols: dict[str, list], bad) -> int:
             raise bad(f"has {name} of shape {a.shape} and dtype {a.dtype}, expected ({t},) "
                       + ("numbers" if name == "rewards" else "booleans"))
         columns[name] = a
-    cols["obs"].append(obs[:-1].astype(np.float32))
-    cols["nxt"].append(obs[1:].astype(np.float32))
+    obs = native(obs)  # a uint8 image stays uint8, floats become float32
+    cols["obs"].append(obs[:-1])
+    cols["nxt"].append(obs[1:])
     cols["act"].append(act.reshape(t).astype(np.int64))
     cols["rew"].append(columns["rewards"].astype(np.float32))
     cols["term"].append(columns["terminations"].astype(bool))

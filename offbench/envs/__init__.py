@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import gymnasium
 
+from offbench.envs.extras import MissingExtraError, require_extra
 from offbench.envs.gridworld import DEFAULT_LAYOUT, GridWorldEnv
+from offbench.envs.minigrid import MINIGRID_VARIANTS
 from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 
 GRIDWORLD_ID = "offbench/GridWorld-4x8-v0"
@@ -36,12 +38,22 @@ def register_envs() -> None:
                 max_episode_steps=100,
                 kwargs=dict(kwargs),
             )
+    # The entry point is a string: minigrid is imported only when such an env is made.
+    for env_id, (minigrid_id, max_steps) in MINIGRID_VARIANTS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="offbench.envs.minigrid:make_image_env",
+                max_episode_steps=max_steps,
+                kwargs={"minigrid_id": minigrid_id},
+            )
 
 
 register_envs()
 
 __all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GRIDWORLD_ROWCOL_ID", "GRIDWORLD_VARIANTS",
-           "GridWorldEnv", "check_env_id", "make_env", "register_envs"]
+           "MINIGRID_VARIANTS", "GridWorldEnv", "MissingExtraError", "check_env_id", "make_env",
+           "register_envs"]
 
 
 def check_env_id(env_id: str, allow_import: bool = False) -> str:
@@ -61,6 +73,9 @@ def check_env_id(env_id: str, allow_import: bool = False) -> str:
             "Gymnasium: import the package that registers it, or in Python pass "
             "allow_import=True if you trust it"
         )
+    # An extra's envs (LunarLander, MiniGrid) say which pip to run, before Gymnasium's own
+    # hint (``gymnasium[box2d]``) or an unknown-id error; importing minigrid registers its ids.
+    require_extra(env_id)
     if ":" not in env_id and env_id not in gymnasium.registry:
         raise UnknownIdError(
             f"unknown environment '{env_id}'.{did_you_mean(env_id, gymnasium.registry.keys())}"

@@ -53,10 +53,19 @@ def make_eval_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
 
     check_env_id(env_id)  # a `module:Env` id would make Gymnasium import that module
     try:
-        return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **kwargs)
+        envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **kwargs)
     except gym.error.Error as exc:
         hint = did_you_mean(env_id, gym.registry.keys())
         raise OffbenchError(f"cannot make evaluation env '{env_id}' ({exc}).{hint}") from None
+    if not isinstance(envs.single_observation_space, gym.spaces.Box | gym.spaces.Discrete):
+        # A Minari dataset with Dict observations loads flattened, but its env still emits
+        # Dicts: the agent would see another observation than it trained on.
+        envs.close()
+        raise OffbenchError(
+            f"{env_id} emits {type(envs.single_observation_space).__name__} observations; "
+            "offbench evaluates on envs that emit one array (for MiniGrid: the "
+            "offbench/MiniGrid-*-image-v0 envs and their datasets)")
+    return envs
 
 
 def evaluate(agent, envs: gym.vector.VectorEnv, seed: int) -> list[float]:

@@ -1,0 +1,32 @@
+"""MiniGrid tasks with the symbolic image as the whole observation.
+
+MiniGrid's own observation is a Dict (``image`` 7x7x3 uint8, ``direction``, ``mission``
+text). offbench's datasets use only the egocentric ``image`` (what ``ImgObsWrapper``
+returns, as in D4RL's MiniGrid-FourRooms): a fixed-shape uint8 Box that flat arrays and
+every agent take. Each variant is registered under an offbench id, so a dataset's
+``env_id`` alone makes the same observation again at evaluation.
+
+The image's values are MiniGrid's small integer codes (object 0-10, colour 0-5, state
+0-2), not pixel intensities.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+# offbench id -> (MiniGrid's id, its max_steps: MiniGrid's own episode limit, which the
+# registered TimeLimit repeats so a dataset's env_spec records it)
+MINIGRID_VARIANTS = {
+    "offbench/MiniGrid-DoorKey-5x5-image-v0": ("MiniGrid-DoorKey-5x5-v0", 250),
+    "offbench/MiniGrid-FourRooms-image-v0": ("MiniGrid-FourRooms-v0", 100),
+}
+
+
+def make_image_env(minigrid_id: str, **kwargs) -> gymnasium.Env:
+    """MiniGrid's ``minigrid_id`` seen through ``ImgObsWrapper`` (the image alone)."""
+    from offbench.envs.extras import require_extra
+
+    require_extra(minigrid_id)
+    from minigrid.wrappers import ImgObsWrapper  # importing minigrid registers its ids
+
+    return ImgObsWrapper(gymnasium.make(minigrid_id, **kwargs).unwrapped)
