@@ -53,10 +53,10 @@ def test_leaderboard_build_refuses_to_mix_precisions(tmp_path):
     _runs(root, "dql", range(3), 3)  # no precision recorded: fp32, as before bf16 existed
     _runs(root, "dql", [3, 4], 3, precision="bf16")
     _runs(root, "cql", range(2), 3, precision="fp32")
-    proc = run_subprocess("leaderboard", "build", "--runs", root, "--out", out, "--no-curves")
+    proc = run_subprocess("leaderboard", "build", "--runs", root, "--out", out, "--no-curves", "--no-site")
     one_line_failure(proc, "cql seeds 0-1, dql seeds 0-2: fp32; dql seeds 3-4: bf16")
     assert not out.exists()  # refused before anything was written
-    proc = run_subprocess("leaderboard", "build", "--runs", root, "--out", out, "--no-curves",
+    proc = run_subprocess("leaderboard", "build", "--runs", root, "--out", out, "--no-curves", "--no-site",
                           "--allow-mixed")
     assert proc.returncode == 0, proc.stderr
     assert "mixed protocols" in proc.stdout

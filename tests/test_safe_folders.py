@@ -45,7 +45,7 @@ def _cli(cwd, *args, **kw):
 
 def test_leaderboard_build_defaults_read_runs_and_write_beside_them(clone):
     cwd, before = clone
-    proc = _cli(cwd, "leaderboard", "build", "--no-curves")
+    proc = _cli(cwd, "leaderboard", "build", "--no-curves", "--no-site")
     assert proc.returncode == 0, proc.stderr
     assert "into runs/leaderboard/" in proc.stdout
     doc = json.loads((cwd / "runs" / "leaderboard" / f"{slug(DS)}.json").read_text())
@@ -56,7 +56,7 @@ def test_leaderboard_build_defaults_read_runs_and_write_beside_them(clone):
 
 def test_a_default_out_inside_the_committed_leaderboard_is_refused(clone):
     cwd, before = clone
-    proc = _cli(cwd, "leaderboard", "build", "--runs", "leaderboards/runs", "--no-curves")
+    proc = _cli(cwd, "leaderboard", "build", "--runs", "leaderboards/runs", "--no-curves", "--no-site")
     one_line_failure(proc, "--out defaults to leaderboards/runs/leaderboard, inside the "
                            "committed leaderboard")
     assert "--out" in proc.stderr + proc.stdout
@@ -67,7 +67,7 @@ def test_a_default_out_inside_the_committed_leaderboard_is_refused(clone):
 def test_naming_the_committed_folder_rewrites_it_and_keeps_the_marker(clone):
     cwd, before = clone
     proc = _cli(cwd, "leaderboard", "build", "--runs", "leaderboards/runs", "--out",
-                "leaderboards", "--no-curves")
+                "leaderboards", "--no-curves", "--no-site")
     assert proc.returncode == 0, proc.stderr
     after = _snapshot(cwd / "leaderboards")
     assert after["README.md"] != before["README.md"] and after[MARKER] == before[MARKER]
