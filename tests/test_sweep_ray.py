@@ -4,14 +4,13 @@ retried, a finished sweep left alone, and the one-line errors (Ray missing, no c
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import pytest
 
 from tests._cli import one_line_error, one_line_failure, run, run_subprocess
-from tests.test_sweep import CART, GRID, TINY
+from tests.test_sweep import GRID, _protocol, _sweep
 
 ray = pytest.importorskip("ray")
 
@@ -37,18 +36,6 @@ def reference(tmp_path_factory):
     assert res.exit_code == 0, res.output
     assert doc["counts"]["done"] == 4
     return _logs(folder / "runs")
-
-
-def _protocol(folder: Path) -> Path:
-    path = folder / "protocol.toml"
-    path.write_text(TINY.format(a=CART, b=GRID))
-    return path
-
-
-def _sweep(path: Path, *args: str):
-    res = run("sweep", "--protocol", str(path), "--json", "--no-tables", *args)
-    doc = json.loads(res.stdout[res.stdout.index("{"):]) if "{" in res.stdout else None
-    return res, doc
 
 
 def _logs(runs: Path) -> dict[str, bytes]:
