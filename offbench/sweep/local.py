@@ -56,10 +56,12 @@ class LocalBackend:
         return [w.ready_s for w in self._workers if w.ready_s is not None]
 
     def submit(self, task: Task) -> None:
+        from offbench.sweep.worker import task_env
+
         worker = next(w for w in self._workers if w.key is None)
         worker.key = task.cell.key
         try:
-            worker.conn.send((task, _env()))
+            worker.conn.send((task, task_env()))
         except OSError:
             pass  # it just died: poll sees the sentinel and reports the cell failed
 
@@ -122,15 +124,6 @@ class LocalBackend:
             w.conn.close()
 
 
-# The driver's settings a cell must see (store, remote, test hooks): a worker forked from
-# the fork server has the environment of the server's start, so each task brings them.
-_ENV_PREFIXES = ("OFFBENCH_", "MINARI_")
-
-
-def _env() -> dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k.startswith(_ENV_PREFIXES)}
-
-
 def _start_method() -> str:
     """forkserver where there is one (Linux): a replacement worker is forked from a
     single-threaded server that already imported torch, never from the driver, whose
@@ -154,9 +147,7 @@ def _serve(conn, wid: int) -> None:
         if msg is None:
             return
         task, env = msg
-        os.environ.update(env)
-        for name in [n for n in os.environ if n.startswith(_ENV_PREFIXES) and n not in env]:
-            del os.environ[name]
+        worker.apply_env(env)
         key = task.cell.key
         conn.send(Event("started", key, wid))
         try:

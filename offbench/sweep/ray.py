@@ -70,9 +70,10 @@ class _CellActor:
         """(``done``, Result, timings) or (``failed``, one line, timings). ``dataset`` is
         ``[ObjectRef]``, nested so that Ray fetches it only when this actor lacks it."""
         from offbench.sweep.cells import has_dataset, offer_dataset, run_cell
+        from offbench.sweep.worker import apply_env
 
         started = time.time()
-        _apply_env(env)
+        apply_env(env)
         self.inbox.add.remote([(serial, "started", os.getpid())])
         times = {"submitted": submitted, "started": started, "ready_at": self.ready_at,
                  "init_s": self.ready_at - self.init_start, "ship_s": 0.0}
@@ -94,15 +95,6 @@ class _CellActor:
             outcome = ("failed", error_line(exc))
         times["ended"] = time.time()
         return (*outcome, times)
-
-
-def _apply_env(env: dict[str, str]) -> None:
-    """The driver's settings for this task, and none left over from an earlier one."""
-    from offbench.sweep.local import _ENV_PREFIXES
-
-    for name in [n for n in os.environ if n.startswith(_ENV_PREFIXES) and n not in env]:
-        del os.environ[name]
-    os.environ.update(env)
 
 
 class _Progress:
@@ -155,9 +147,9 @@ class RayBackend:
     cluster's CPUs)."""
 
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
-        from offbench.sweep.local import _env
+        from offbench.sweep.worker import task_env
 
-        self._env = _env
+        self._env = task_env
         self._owns = _connect(address, workers)
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = max(1, workers or cpus)

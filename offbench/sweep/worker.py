@@ -8,6 +8,7 @@ per-process dataset cache.
 
 from __future__ import annotations
 
+import os
 import signal
 
 import torch
@@ -16,6 +17,23 @@ import offbench.train.loop  # noqa: F401 - imported once here, inherited by fork
 import offbench.train.seeds  # noqa: F401
 
 _PR_SET_PDEATHSIG = 1
+# The driver's settings a cell must see (store, remote, test hooks): a worker forked from
+# the fork server, or a Ray actor, has the environment of its own start, so each task
+# brings them.
+_ENV_PREFIXES = ("OFFBENCH_", "MINARI_")
+
+
+def task_env() -> dict[str, str]:
+    """The driver's settings to send with a task."""
+    return {k: v for k, v in os.environ.items() if k.startswith(_ENV_PREFIXES)}
+
+
+def apply_env(env: dict[str, str]) -> None:
+    """In the worker: the driver's settings for this task, and none left over from an
+    earlier one."""
+    for name in [n for n in os.environ if n.startswith(_ENV_PREFIXES) and n not in env]:
+        del os.environ[name]
+    os.environ.update(env)
 
 
 def setup() -> None:
