@@ -269,3 +269,31 @@ def test_throughput_is_seed_updates_per_s_over_the_rows_training_time(tmp_path):
            "training time" in md
     header = (out / f"{slug(DS)}.csv").read_text().splitlines()[0].split(",")
     assert "seed_updates_per_s" in header and "updates_per_s" not in header
+
+
+def _level_doc(dataset_id, score="normalized", **per_seed):
+    return {"dataset": {"dataset_id": dataset_id}, "score": score,
+            "rows": [{"algo": a, "final": {"per_seed": v}} for a, v in per_seed.items()]}
+
+
+def test_aggregate_per_quality_level_pools_that_levels_datasets():
+    from offbench.report.leaderboard import level_aggregates, level_section
+
+    docs = [_level_doc("ns/grid/partial-v1", dql=[5.0, 5.0]),
+            _level_doc("ns/b/medium-v0", dql=[1.0, 2.0, 3.0, 4.0]),
+            _level_doc("ns/a/random-v0", dql=[0.0, 10.0, 20.0, 30.0], bc=[7.0, 7.0]),
+            _level_doc("ns/c/random-v0", dql=[40.0, 50.0, 60.0, 70.0]),
+            _level_doc("ns/d/expert-v0", "return", dql=[300.0, 400.0])]  # raw return: not pooled
+    levels = level_aggregates(docs, reps=200, seed=0)
+    assert list(levels) == ["random", "medium"]  # standard levels, in order; not 'partial'
+    # eight pooled seeds: the middle four are 20, 30, 40, 50
+    assert levels["random"]["dql"]["iqm"] == pytest.approx(35.0)
+    assert levels["random"]["dql"]["datasets"] == 2 and levels["random"]["dql"]["runs"] == 8
+    assert levels["random"]["bc"]["datasets"] == 1
+    assert levels["medium"]["dql"]["iqm"] == pytest.approx(2.5)
+    lo, hi = levels["random"]["dql"]["iqm_ci"]
+    assert 0.0 <= lo <= 35.0 <= hi <= 70.0
+    lines = level_section(docs, ["dql", "bc"], reps=200, seed=0)
+    assert lines[2] == "| algorithm | random (2 datasets) | medium (1 dataset) |"
+    assert lines[4].startswith("| dql | 35.0 [") and lines[5].endswith("] | - |")
+    assert level_section([docs[-1]], ["dql"], reps=200, seed=0) == []

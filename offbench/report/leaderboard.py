@@ -3,7 +3,8 @@
 Files, for a dataset id ``ns/name-vN`` (stem ``ns__name-vN``, the runs' folder name):
 
     <out>/<stem>.md  .csv  .json  .png     one dataset's table, data and learning curves
-    <out>/README.md                         summary across datasets + aggregate IQM
+    <out>/README.md                         summary across datasets, aggregate IQM overall
+                                            and per quality level
 
 The stem is the whole folder name, dots included: ``lab/cp-1.5m-v0`` and
 ``lab/cp-1.9m-v0`` get ``lab__cp-1.5m-v0.md`` and ``lab__cp-1.9m-v0.md``.
@@ -350,6 +351,49 @@ def aggregate(docs: list[dict[str, Any]], reps: int, seed: int) -> dict[str, dic
     return out
 
 
+# The standard datasets' quality levels, in the order a reader compares them. The grid
+# world's full/partial/narrow are coverage patterns, each already one column of the table.
+LEVELS = ("random", "medium", "expert", "dqlrnd")
+
+
+def quality(dataset_id: str) -> str:
+    """The dataset's quality level, the name before its version: 'medium', 'partial'."""
+    return dataset_id.rsplit("/", 1)[-1].rsplit("-v", 1)[0]
+
+
+def level_aggregates(docs: list[dict[str, Any]], reps: int, seed: int
+                     ) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per standard quality level (:data:`LEVELS`), :func:`aggregate` over that level's
+    datasets with reference scores (every environment's medium-v0 pools into 'medium')."""
+    by_level: dict[str, list[dict[str, Any]]] = {}
+    for doc in docs:
+        level = quality(doc["dataset"]["dataset_id"])
+        if doc["score"] == "normalized" and level in LEVELS:
+            by_level.setdefault(level, []).append(doc)
+    return {lv: aggregate(by_level[lv], reps, seed) for lv in LEVELS if lv in by_level}
+
+
+def level_section(docs: list[dict[str, Any]], algos: list[str], reps: int, seed: int
+                  ) -> list[str]:
+    """The README's table of aggregate IQM [95% CI] per algorithm and quality level."""
+    levels = level_aggregates(docs, reps, seed)
+    if not levels:
+        return []
+    counts = {lv: max(a["datasets"] for a in agg.values()) for lv, agg in levels.items()}
+    header = ["algorithm"] + [f"{lv} ({n} dataset{'s' * (n != 1)})" for lv, n in counts.items()]
+    lines = ["Aggregate IQM [95% CI] per quality level (the level is the dataset name before "
+             "its version; pooled and resampled as the aggregate above):", "",
+             "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for algo in algos:
+        cells = [algo]
+        for agg in levels.values():
+            a = agg.get(algo)
+            cells.append("-" if a is None else f"{_fmt(a['iqm'])} [{_fmt(a['iqm_ci'][0])}, "
+                         f"{_fmt(a['iqm_ci'][1])}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def _protocol_line(d: dict[str, Any]) -> str:
     p = d["protocol"]
     return (f"- `{d['dataset']['dataset_id']}` (sha256 `{str(d['dataset']['sha256'])[:12]}`): "
@@ -403,7 +447,8 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
                      f"{_fmt(a['iqm'])} [{_fmt(a['iqm_ci'][0])}, {_fmt(a['iqm_ci'][1])}] "
                      f"({a['datasets']}/{len(normalized)} datasets)")
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Protocol per dataset:", "", *map(_protocol_line, docs), ""]
+    lines += ["", *level_section(docs, algos, reps, seed)]
+    lines += ["Protocol per dataset:", "", *map(_protocol_line, docs), ""]
     lines += list(extra or [])
     excluded = [e for d in docs for e in d["excluded"]]
     lines += excluded_section(excluded)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from offbench.errors import OffbenchError
-from offbench.report.leaderboard import COVERAGE_SUFFIX
+from offbench.report.leaderboard import COVERAGE_SUFFIX, quality
 from offbench.report.runs_index import dataset_folder
 from offbench.report.site.html import code, dl, esc, figure, layout_of, rounded
 
@@ -32,11 +32,6 @@ def page_name(dataset_id: str) -> str:
 
 def map_name(dataset_id: str) -> str:
     return f"cards/{dataset_folder(dataset_id)}-coverage.png"
-
-
-def quality(dataset_id: str) -> str:
-    """The dataset's quality level, the name before its version: 'medium', 'partial'."""
-    return dataset_id.rsplit("/", 1)[-1].rsplit("-v", 1)[0]
 
 
 def load_data(dataset_id: str, entry: dict[str, Any]):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate
+from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate, quality
 from offbench.report.site import cards, dataset_page
 from offbench.report.site.html import cell, esc, figure, layout_of, rounded, table
 
@@ -29,13 +29,13 @@ def result_rows(docs: list[dict[str, Any]]) -> list[str]:
         for row in doc["rows"]:
             f = row["final"]
             cells = [cell(esc(row["algo"]), row["algo"]), cell(link, did, "text"),
-                     cell(esc(env_of(doc)), cls="text"), cell(esc(cards.quality(did)), cls="text"),
+                     cell(esc(env_of(doc)), cls="text"), cell(esc(quality(did)), cls="text"),
                      cell(esc(doc["score"]), cls="text"), cell(_fmt(f["iqm"]), f["iqm"]),
                      cell(f"[{_fmt(f['iqm_ci'][0])}, {_fmt(f['iqm_ci'][1])}]", f["iqm_ci"][0]),
                      cell(f"{_fmt(f['mean'])} ± {_fmt(f['std'])}", f["mean"]),
                      cell(str(row["n_seeds"]), row["n_seeds"])]
             rows.append(f'<tr data-env="{esc(env_of(doc))}" data-quality='
-                        f'"{esc(cards.quality(did))}">' + "".join(cells) + "</tr>")
+                        f'"{esc(quality(did))}">' + "".join(cells) + "</tr>")
     return rows
 
 
@@ -85,7 +85,7 @@ def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
         link = f'<a href="{esc(cards.page_name(did))}">{esc(did)}</a>'
         steps, episodes = e.get("total_steps"), e.get("total_episodes")
         rows.append(f"<tr>{cell(link, did)}{cell(esc(e.get('env_id')), cls='text')}"
-                    f"{cell(esc(cards.quality(did)), cls='text')}{cell(str(steps), steps)}"
+                    f"{cell(esc(quality(did)), cls='text')}{cell(str(steps), steps)}"
                     f"{cell(str(episodes), episodes)}{cell(str(size), size)}"
                     f"{cell(board, cls='text')}</tr>")
     heads = [("dataset", "text"), ("environment", "text"), ("quality", "text"),
@@ -99,7 +99,7 @@ def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
 def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps: int,
            seed: int) -> str:
     envs = sorted({env_of(d) for d in docs if d["rows"]})
-    levels = sorted({cards.quality(d["dataset"]["dataset_id"]) for d in docs if d["rows"]})
+    levels = sorted({quality(d["dataset"]["dataset_id"]) for d in docs if d["rows"]})
     return "".join([
         "<p>Built by <code>offbench leaderboard build</code> from the recorded runs; the "
         "same numbers as the Markdown tables beside it. Each row: one algorithm on one "
