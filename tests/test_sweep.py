@@ -90,6 +90,68 @@ def test_killed_worker_is_retried_and_results_equal_an_uninterrupted_sweep(tmp_p
     assert _evals(tmp_path / "killed" / "runs") == _evals(tmp_path / "plain" / "runs")
 
 
+def _summaries(runs: Path) -> dict[str, dict]:
+    return {str(p.parent.relative_to(runs)): json.loads(p.read_text())
+            for p in sorted(runs.glob("*/*/*/summary.json"))}
+
+
+def _one_dql_cell(tmp_path: Path, num_updates: int) -> tuple[Path, Path]:
+    """(plain, other): one dql cell on the grid world, swept uninterrupted into plain."""
+    text = TINY.replace('algos = ["dql", "bc"]', 'algos = ["dql"]').replace(
+        'datasets = ["{a}", "{b}"]', 'datasets = ["{b}"]').replace(
+        "num_updates = 200", f"num_updates = {num_updates}")
+    for name in ("plain", "other"):
+        (tmp_path / name).mkdir()
+    plain, other = _protocol(tmp_path / "plain", text), _protocol(tmp_path / "other", text)
+    res, _ = _sweep(plain)
+    assert res.exit_code == 0, res.output
+    return plain, other
+
+
+def test_a_retried_cell_resumes_from_the_partial_runs_its_worker_sent(tmp_path, monkeypatch):
+    _, other = _one_dql_cell(tmp_path, 300)
+    marker = tmp_path / "killed-once"
+    monkeypatch.setenv("OFFBENCH_SWEEP_PARTIAL_S", "0")  # a partial at every checkpoint
+    monkeypatch.setenv("OFFBENCH_SWEEP_FAULT", f"kill-after-partial:dql {GRID} seeds 0-1:{marker}")
+    res, doc = _sweep(other)
+    assert res.exit_code == 0, res.output
+    assert marker.exists() and doc["cells"][0]["attempts"] == 2
+    assert doc["cells"][0]["partials"] >= 3  # updates 100 (before the kill), 200, 300
+    # the second attempt started at the first checkpoint (update 100), not from scratch
+    assert {s["resumed_from"] for s in _summaries(tmp_path / "other" / "runs").values()} == {100}
+    assert _evals(tmp_path / "other" / "runs") == _evals(tmp_path / "plain" / "runs")
+
+
+def test_a_killed_driver_loses_at_most_the_work_since_the_last_partial(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    _, other = _one_dql_cell(tmp_path, 3000)
+    runs = tmp_path / "other" / "runs"
+    env = {**os.environ, "OFFBENCH_SWEEP_PARTIAL_S": "0"}
+    proc = subprocess.Popen([sys.executable, "-m", "offbench.cli", "sweep", "--protocol",
+                             str(other), "--no-tables", "--quiet"], env=env,
+                            start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(runs.glob("*/dql/seed1/checkpoint.pt")) and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver, its fork server and workers
+        proc.wait()
+    assert list(runs.glob("*/dql/seed*/checkpoint.pt")), "no partial written in 120 s"
+    assert not list(runs.glob("*/*/*/summary.json"))  # killed mid-cell: nothing complete
+    res, doc = _sweep(other)
+    assert res.exit_code == 0, res.output
+    resumed = [s["resumed_from"] for s in _summaries(runs).values()]
+    assert len(resumed) == 2 and all(r and r > 0 for r in resumed), resumed
+    assert _evals(runs) == _evals(tmp_path / "plain" / "runs")
+
+
 def test_failing_cell_is_retried_reported_and_the_others_complete(tmp_path, monkeypatch):
     path = _protocol(tmp_path)
     monkeypatch.setenv("OFFBENCH_SWEEP_FAULT", f"fail:{GRID}")

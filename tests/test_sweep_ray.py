@@ -46,6 +46,8 @@ def _logs(runs: Path) -> dict[str, bytes]:
 def test_ray_gives_the_local_bytes_and_a_rerun_runs_no_cell(tmp_path, ray_instance, reference,
                                                             monkeypatch):
     path = _protocol(tmp_path)
+    # partial run files at every checkpoint, through the inbox: they change no byte
+    monkeypatch.setenv("OFFBENCH_SWEEP_PARTIAL_S", "0")
     res, doc = _sweep(path, "--backend", "ray", "--workers", "2")
     assert res.exit_code == 0, res.output
     assert [c["status"] for c in doc["cells"]] == ["done"] * 4

@@ -20,9 +20,16 @@ from typing import Any
 from offbench.errors import BadProtocolError
 
 # A test hook (never set in use): "kill:<cell key>:<marker file>" makes the worker running
-# that cell SIGKILL itself at its first progress report, once (the marker remembers);
+# that cell SIGKILL itself at its first progress report, once (the marker remembers),
+# "kill-after-partial:..." once it has sent its first partial run files;
 # "fail:<dataset id>" makes loading that dataset fail in every attempt.
 FAULT_ENV = "OFFBENCH_SWEEP_FAULT"
+# A running cell sends the driver its run files after a checkpoint, at most this often; the
+# driver writes them as incomplete runs, so an interrupted sweep (a killed driver or worker)
+# resumes from there and loses at most this much of each running cell. PARTIAL_ENV
+# overrides it (tests: 0, every checkpoint).
+PARTIAL_EVERY_S = 60.0
+PARTIAL_ENV = "OFFBENCH_SWEEP_PARTIAL_S"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,9 +112,10 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
         tmp = Path(scratch) / "runs"  # a grid point's root is a sibling: inside scratch
         for seed, files in task.files.items():
             _unpack(cell.path(tmp, seed), files)
+        reporter = _snapshots(task, tmp, _faulty(cell, report))
         summaries = run_seeds(cell.algo, cell.dataset, list(cell.seeds), cell.root(tmp),
                               dict(cell.settings), resume=True, quiet=True, workers=1,
-                              report=_faulty(cell, report), logger=task.logger)
+                              report=reporter, logger=task.logger)
         files = {seed: _pack(cell.path(tmp, seed)) for seed in cell.seeds}
     for s in summaries:
         s.pop("run_dir", None)  # a temp path, gone now
@@ -128,13 +136,31 @@ def _unpack(run_dir: Path, files: RunFiles) -> None:
         (run_dir / name).write_bytes(data)
 
 
-def _pack(run_dir: Path) -> RunFiles:
-    """The run files, and the TensorBoard logger's event file (``tb/``) when it wrote one:
-    the driver writes it back beside the JSONL it copies."""
-    from offbench.train.loggers import TB_DIR
-    from offbench.train.runs import RUN_FILES
+def _snapshots(task: Task, tmp: Path, report: Callable[[dict[str, Any]], None]
+               ) -> Callable[[dict[str, Any]], None]:
+    """The cell's reporter, which also reports ``{"partial": {seed: run files}, "attempt"}``
+    right after a checkpoint (an event with ``last_eval``), at most every PARTIAL_EVERY_S."""
+    every = float(os.environ.get(PARTIAL_ENV, PARTIAL_EVERY_S))
+    cell, last = task.cell, [time.monotonic()]
 
-    files = {name: (run_dir / name).read_bytes() for name in RUN_FILES
+    def reporter(event: dict[str, Any]) -> None:
+        report(event)
+        if event.get("last_eval") is not None and time.monotonic() - last[0] >= every:
+            files = {seed: _pack(cell.path(tmp, seed), partial=True) for seed in cell.seeds}
+            report({"partial": files, "attempt": task.attempt})
+            last[0] = time.monotonic()
+
+    return reporter
+
+
+def _pack(run_dir: Path, partial: bool = False) -> RunFiles:
+    """The run files (``partial``: all but the summary), and the TensorBoard logger's event
+    file (``tb/``) when it wrote one: the driver writes it back beside the JSONL it copies."""
+    from offbench.train.loggers import TB_DIR
+    from offbench.train.runs import RUN_FILES, SUMMARY
+
+    names = [n for n in RUN_FILES if not (partial and n == SUMMARY)]
+    files = {name: (run_dir / name).read_bytes() for name in names
              if (run_dir / name).exists()}
     tb = run_dir / TB_DIR
     if tb.is_dir():
@@ -197,16 +223,18 @@ def _fault_on_load(dataset_id: str) -> None:
 
 
 def _faulty(cell: Cell, report):
-    """The cell's reporter, which kills this worker once for the kill test hook."""
-    fault = os.environ.get(FAULT_ENV, "")
-    if not fault.startswith("kill:"):
+    """The cell's reporter, which kills this worker once for the kill test hooks: at its
+    first progress report ("kill:"), or once it has sent a partial ("kill-after-partial:")."""
+    kind, _, rest = os.environ.get(FAULT_ENV, "").partition(":")
+    if kind not in ("kill", "kill-after-partial"):
         return report or (lambda event: None)
-    key, _, marker = fault[5:].rpartition(":")
+    key, _, marker = rest.rpartition(":")
+    trigger = "updates" if kind == "kill" else "partial"
 
     def reporter(event: dict[str, Any]) -> None:
         if report:
             report(event)
-        if key == cell.key and event.get("updates") and not Path(marker).exists():
+        if key == cell.key and event.get(trigger) and not Path(marker).exists():
             Path(marker).write_text("killed once\n")
             import signal
 

@@ -4,7 +4,9 @@ writing results back, and the plan a ``--dry-run`` prints.
 Only the driver touches the runs folder. A cell whose runs are all complete is skipped;
 one with checkpoints is resumed from them (the files are shipped with the task); a cell
 that fails (an error, a dead worker) is queued again until it has had ``1 + retries``
-attempts, and never stops the others.
+attempts, and never stops the others. A running cell's partial run files (sent after a
+checkpoint, about once a minute) are written as incomplete runs and shipped with a retry,
+so neither a dead worker nor a killed driver costs more than that minute.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ class CellState:
     write_s: float = 0.0
     train_s: float = 0.0  # of ``seconds``, training and evaluating (the summaries' wall)
     done_updates: int = 0  # seed-updates of the current attempt so far
+    partials: int = 0  # partial run files written while it ran
     ship: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -45,7 +48,7 @@ class CellState:
                 "grid": c.grid or None, "status": self.status, "attempts": self.attempts,
                 "error": self.error, "seconds": round(self.seconds, 3),
                 "load_s": round(self.load_s, 3), "write_s": round(self.write_s, 4),
-                "train_s": round(self.train_s, 3),
+                "train_s": round(self.train_s, 3), "partials": self.partials,
                 "seed_updates": self.seed_updates if self.status != "complete" else 0}
 
 
@@ -102,6 +105,14 @@ def _handle(event: Event, by_key: dict[str, CellState], running: set[str], queue
         return
     if event.kind == "progress" and "updates" in event.data:
         state.done_updates += event.data["updates"] * event.data["seeds"]
+    elif event.kind == "progress" and "partial" in event.data:
+        # only the running attempt's: a late one (Ray's inbox) must not undo a result
+        if state.status == "running" and event.data["attempt"] == state.attempts:
+            t0 = time.perf_counter()
+            write_back(state.cell, runs, event.data["partial"])  # no summary: incomplete
+            state.write_s += time.perf_counter() - t0
+            state.ship.update(event.data["partial"])  # a retry resumes from here
+            state.partials += 1
     elif event.kind == "done":
         t0 = time.perf_counter()
         write_back(state.cell, runs, event.data.files)

@@ -17,7 +17,8 @@ bytes trained on are the driver's everywhere.
 
 Results come back as task return values (the run files as bytes) and the driver writes
 them; the actors write nothing outside their temp folders. Progress reaches the driver
-through one small inbox actor (batched, at most twice a second per cell). An actor that
+through one small inbox actor (batched, at most twice a second per cell), and so do a
+cell's partial run files after a checkpoint (about once a minute). An actor that
 dies (SIGKILL, a lost node) fails its cell with "worker died" (the driver retries it)
 and is replaced on the next submit. The driver's ``OFFBENCH_*``/``MINARI_*`` variables
 go with each task, as the local backend sends them.
@@ -106,6 +107,10 @@ class _Progress:
         self.sent = time.monotonic()
 
     def __call__(self, event: dict[str, Any]) -> None:
+        if "partial" in event:  # run files after a checkpoint, about once a minute
+            self.flush()
+            self.inbox.add.remote([(self.serial, "progress", event)])
+            return
         if "updates" not in event:
             return  # states ("training", ...) are for `offbench eval`'s own display
         self.done += event["updates"] * event["seeds"]
