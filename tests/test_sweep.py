@@ -278,3 +278,21 @@ settings = {{ target_update = "polyak", eval_episodes = 1 }}
     assert "nothing to do" in res.output and "Q-error tables kept as they were" in res.output
     assert (out / f"{base}-qerror.md").read_bytes() == qerror
     assert {n: (out / n).read_bytes() for n in made} == made
+
+
+def test_a_dead_workers_scratch_folder_is_removed_and_a_live_ones_kept(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from offbench.sweep.cells import SCRATCH_PREFIX, clear_stale_scratch
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    gone = tmp_path / f"{SCRATCH_PREFIX}{dead.stdout.strip()}-abc"
+    live = tmp_path / f"{SCRATCH_PREFIX}{os.getpid()}-def"
+    other = tmp_path / "someone-elses"
+    for folder in (gone, live, other):
+        (folder / "runs").mkdir(parents=True)
+    clear_stale_scratch(str(tmp_path))
+    assert not gone.exists() and live.exists() and other.exists()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import tempfile
 import time
 from collections.abc import Callable
@@ -30,6 +31,7 @@ FAULT_ENV = "OFFBENCH_SWEEP_FAULT"
 # overrides it (tests: 0, every checkpoint).
 PARTIAL_EVERY_S = 60.0
 PARTIAL_ENV = "OFFBENCH_SWEEP_PARTIAL_S"
+SCRATCH_PREFIX = "offbench-cell-"  # + the worker's pid: a dead worker's folder is found
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,7 +110,10 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
     from offbench.train.seeds import run_seeds
 
     cell, started, loaded = task.cell, time.perf_counter(), _LOAD_S[0]
-    with tempfile.TemporaryDirectory(prefix="offbench-cell-", dir=_scratch_root()) as scratch:
+    root = _scratch_root()
+    clear_stale_scratch(root)
+    with tempfile.TemporaryDirectory(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-",
+                                     dir=root) as scratch:
         tmp = Path(scratch) / "runs"  # a grid point's root is a sibling: inside scratch
         for seed, files in task.files.items():
             _unpack(cell.path(tmp, seed), files)
@@ -120,6 +125,26 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
     for s in summaries:
         s.pop("run_dir", None)  # a temp path, gone now
     return Result(files, summaries, time.perf_counter() - started, _LOAD_S[0] - loaded)
+
+
+def clear_stale_scratch(root: str | None) -> None:
+    """Remove the scratch folders of workers that are gone: a SIGKILL skips their cleanup,
+    and in /dev/shm they would hold memory until a reboot. A folder whose process is
+    alive (or whose pid was reused) is left alone."""
+    for path in Path(root or tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*-*"):
+        pid = path.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's process
+    return True
 
 
 def _scratch_root() -> str | None:
