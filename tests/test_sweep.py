@@ -296,3 +296,17 @@ def test_a_dead_workers_scratch_folder_is_removed_and_a_live_ones_kept(tmp_path)
         (folder / "runs").mkdir(parents=True)
     clear_stale_scratch(str(tmp_path))
     assert not gone.exists() and live.exists() and other.exists()
+
+
+def test_cells_train_in_dev_shm_only_when_it_has_room(tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from offbench.sweep import cells
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(1 << 26, 0, 1 << 26))
+    assert cells._scratch_root(tmp_path) is None  # 64 MiB, a container's default: temp folder
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(1 << 34, 0, 1 << 33))
+    assert cells._scratch_root(tmp_path) == str(tmp_path)
+    assert cells._scratch_root(tmp_path / "missing") is None

@@ -32,6 +32,7 @@ FAULT_ENV = "OFFBENCH_SWEEP_FAULT"
 PARTIAL_EVERY_S = 60.0
 PARTIAL_ENV = "OFFBENCH_SWEEP_PARTIAL_S"
 SCRATCH_PREFIX = "offbench-cell-"  # + the worker's pid: a dead worker's folder is found
+SCRATCH_MIN_FREE = 1 << 30  # bytes free in /dev/shm for cells to train there
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,12 +148,14 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _scratch_root() -> str | None:
-    """Memory-backed /dev/shm where there is one: the run group fsyncs every file it
-    writes, which costs tens of ms per cell on a disk and buys nothing in a scratch folder
-    the driver copies from (it writes durably itself)."""
-    shm = Path("/dev/shm")
-    return str(shm) if shm.is_dir() and os.access(shm, os.W_OK) else None
+def _scratch_root(shm: Path = Path("/dev/shm")) -> str | None:
+    """Memory-backed /dev/shm where there is one with room: the run group fsyncs every file
+    it writes, which costs tens of ms per cell on a disk and buys nothing in a scratch
+    folder the driver copies from (it writes durably itself). A container's default
+    /dev/shm (64 MiB) is too small for a few cells' checkpoints: then the temp folder."""
+    if not (shm.is_dir() and os.access(shm, os.W_OK)):
+        return None
+    return str(shm) if shutil.disk_usage(shm).free >= SCRATCH_MIN_FREE else None
 
 
 def _unpack(run_dir: Path, files: RunFiles) -> None:
