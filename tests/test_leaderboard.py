@@ -297,3 +297,10 @@ def test_aggregate_per_quality_level_pools_that_levels_datasets():
     assert lines[2] == "| algorithm | random (2 datasets) | medium (1 dataset) |"
     assert lines[4].startswith("| dql | 35.0 [") and lines[5].endswith("] | - |")
     assert level_section([docs[-1]], ["dql"], reps=200, seed=0) == []
+    # the site's front page shows the same table
+    from offbench.report.site.index_page import levels_section
+
+    html = levels_section(docs, reps=200, seed=0)
+    assert '<table id="levels"' in html and "random: 2, medium: 1" in html
+    assert '<td data-sort="35.0">35.0 [' in html
+    assert levels_section([docs[-1]], reps=200, seed=0) == ""

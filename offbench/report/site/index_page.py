@@ -1,13 +1,13 @@
 """The site's front page: the cross-dataset summary (one row per algorithm and dataset,
 sortable, filterable by environment and quality level), the aggregate IQM across
-datasets, and the list of dataset cards. Numbers are the per-dataset JSON documents'
-and ``leaderboard.aggregate``'s, the README's own."""
+datasets and per quality level, and the list of dataset cards. Numbers are the
+per-dataset JSON documents' and ``leaderboard.aggregate``'s, the README's own."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate, quality
+from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate, level_aggregates, quality
 from offbench.report.site import cards, dataset_page
 from offbench.report.site.html import cell, esc, figure, layout_of, rounded, table
 
@@ -75,6 +75,28 @@ def aggregate_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str:
     return "".join(html)
 
 
+def levels_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str:
+    """The README's per-quality-level aggregate (``leaderboard.level_aggregates``)."""
+    levels = level_aggregates(docs, reps, seed)
+    if not levels:
+        return ""
+    algos = sorted({a for agg in levels.values() for a in agg})
+    heads = [("algorithm", "text")] + [(f"{lv} IQM [95% CI]", "num") for lv in levels]
+    rows = []
+    for a in algos:
+        cells = [cell(esc(a), a)]
+        for agg in levels.values():
+            x = agg.get(a)
+            cells.append(cell("-", cls="num") if x is None else cell(
+                f"{_fmt(x['iqm'])} [{_fmt(x['iqm_ci'][0])}, {_fmt(x['iqm_ci'][1])}]", x["iqm"]))
+        rows.append("<tr>" + "".join(cells) + "</tr>")
+    counts = ", ".join(f"{lv}: {max(x['datasets'] for x in agg.values())}"
+                       for lv, agg in levels.items())
+    return ("<h2>Aggregate per quality level</h2>\n<p>The same pooled IQM over the datasets "
+            f"of one level (datasets per level: {esc(counts)}).</p>\n"
+            + table("levels", heads, rows))
+
+
 def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
     rows = []
     for did in sorted(entries):
@@ -111,5 +133,6 @@ def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps:
         _select("quality", "quality level", levels), "</p>\n",
         table("results", RESULT_HEADERS, result_rows(docs)),
         aggregate_section(docs, reps, seed),
+        levels_section(docs, reps, seed),
         cards_section(entries, {d["dataset"]["dataset_id"] for d in docs}),
     ])
