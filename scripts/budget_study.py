@@ -16,7 +16,6 @@ short one.
 from __future__ import annotations
 
 import argparse
-import json
 from itertools import combinations
 from pathlib import Path
 
@@ -24,33 +23,24 @@ import numpy as np
 
 import offbench
 from offbench.report import stats
-from offbench.report.runs_index import algo_folder, dataset_folder
+from offbench.report.curves import seed_curves
+from offbench.report.runs_index import scan_runs
+from offbench.sweep.protocol import load_protocol
 
 ALGOS = ["dql", "cql", "iql", "diql", "bc"]
 DATASETS = ["offbench/cartpole/dqlrnd-v0", "offbench/mountaincar/dqlrnd-v0"]
-BUDGET, EVAL_EVERY, EPISODES, WINDOW = 10_000, 500, 10, 5  # leaderboards/protocol.toml
+PROTOCOL = "leaderboards/protocol.toml"  # the budget, cadence and smoothing checked
 
 
-def curves(runs: Path, dataset_id: str, algo: str) -> tuple[np.ndarray, np.ndarray]:
-    """(updates, normalized score per seed x evaluation) of one algorithm's runs."""
-    root = runs / dataset_folder(dataset_id) / algo_folder(algo)
-    per_seed = []
-    for seed_dir in sorted(root.glob("seed*")):
-        lines = (seed_dir / "evals.jsonl").read_text().splitlines()
-        per_seed.append([json.loads(line) for line in lines if line.strip()])
-    length = min(len(s) for s in per_seed)
-    updates = np.array([e["update"] for e in per_seed[0][:length]])
-    scores = np.array([[e["normalized"] for e in s[:length]] for s in per_seed])
-    return updates, scores
-
-
-def report(runs: Path, dataset_id: str, budget: int, long: int) -> list[str]:
+def report(runs: Path, dataset_id: str, budget: int, long: int, window: int) -> list[str]:
     at, smooth = {}, {}
     points = np.linspace(long / 6, long, 6).astype(int)
+    index = scan_runs(runs)  # complete runs only, as the leaderboard reads them
     for algo in ALGOS:
-        updates, scores = curves(runs, dataset_id, algo)
+        updates, smoothed, scores = seed_curves(index.select(dataset_id, algo), "normalized",
+                                                window)
         at[algo] = [float(stats.iqm(scores[:, list(updates).index(u)])) for u in (budget, long)]
-        mean = np.mean([stats.centred_moving_average(s, WINDOW) for s in scores], axis=0)
+        mean = smoothed.mean(axis=0)
         smooth[algo] = [float(mean[list(updates).index(p)]) for p in points]
     short_rank = sorted(ALGOS, key=lambda a: -at[a][0])
     long_rank = sorted(ALGOS, key=lambda a: -at[a][1])
@@ -76,16 +66,18 @@ def main() -> None:
     parser.add_argument("--factor", type=int, default=3)
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
-    long = BUDGET * args.factor
     datasets = args.datasets.split(",")
+    proto = load_protocol(PROTOCOL)
+    settings = proto.settings_for(ALGOS[0], datasets[0])
+    budget, long = settings["num_updates"], settings["num_updates"] * args.factor
     if not args.report_only:
         for did in datasets:
             for algo in ALGOS:
                 offbench.fit(algo, did, seeds=args.seeds, steps=long, out=args.runs,
-                             eval_every=EVAL_EVERY, eval_episodes=EPISODES, resume=True,
-                             quiet=True)
+                             eval_every=settings["eval_every"],
+                             eval_episodes=settings["eval_episodes"], resume=True, quiet=True)
     for did in datasets:
-        print("\n".join(report(args.runs, did, BUDGET, long)))
+        print("\n".join(report(args.runs, did, budget, long, proto.window)))
 
 
 if __name__ == "__main__":
