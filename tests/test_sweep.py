@@ -310,3 +310,18 @@ def test_cells_train_in_dev_shm_only_when_it_has_room(tmp_path, monkeypatch):
     monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(1 << 34, 0, 1 << 33))
     assert cells._scratch_root(tmp_path) == str(tmp_path)
     assert cells._scratch_root(tmp_path / "missing") is None
+
+
+def test_a_worker_whose_driver_died_leaves_without_a_traceback():
+    import subprocess
+    import sys
+
+    code = ("from multiprocessing import Pipe\n"
+            "from offbench.sweep.local import _send\n"
+            "driver, worker = Pipe()\n"
+            "driver.close()\n"
+            "_send(worker, ('progress', 'x' * 100000))\n"
+            "raise SystemExit(3)  # not reached: _send leaves with status 0\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert (proc.returncode, proc.stderr) == (0, "")

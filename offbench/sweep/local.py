@@ -132,13 +132,21 @@ def _start_method() -> str:
         else "spawn"
 
 
+def _send(conn, message) -> None:
+    """Send to the driver; if it is gone, leave quietly (the partials on disk are whole)."""
+    try:
+        conn.send(message)
+    except (BrokenPipeError, ConnectionResetError, EOFError):
+        os._exit(0)
+
+
 def _serve(conn, wid: int) -> None:
     """A worker's life: set up once, then run cells until told to stop (or orphaned)."""
     from offbench.sweep import worker
     from offbench.sweep.cells import run_cell
 
     worker.setup()
-    conn.send(("ready", os.getpid(), time.time()))
+    _send(conn, ("ready", os.getpid(), time.time()))
     while True:
         try:
             msg = conn.recv()
@@ -149,14 +157,14 @@ def _serve(conn, wid: int) -> None:
         task, env = msg
         worker.apply_env(env)
         key = task.cell.key
-        conn.send(Event("started", key, wid))
+        _send(conn, Event("started", key, wid))
         try:
-            result = run_cell(task, lambda event, k=key: conn.send(Event("progress", k, event)))
-            conn.send(Event("done", key, result))
+            result = run_cell(task, lambda event, k=key: _send(conn, Event("progress", k, event)))
+            _send(conn, Event("done", key, result))
         except KeyboardInterrupt:
             os._exit(130)
         except BaseException as exc:  # noqa: BLE001 - every failure goes to the driver
-            conn.send(Event("failed", key, error_line(exc)))
+            _send(conn, Event("failed", key, error_line(exc)))
 
 
 __all__ = ["LocalBackend"]
