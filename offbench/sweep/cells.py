@@ -33,6 +33,7 @@ PARTIAL_EVERY_S = 60.0
 PARTIAL_ENV = "OFFBENCH_SWEEP_PARTIAL_S"
 SCRATCH_PREFIX = "offbench-cell-"  # + the worker's pid: a dead worker's folder is found
 SCRATCH_MIN_FREE = 1 << 30  # bytes free in /dev/shm for cells to train there
+SHM = Path("/dev/shm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,10 +112,8 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
     from offbench.train.seeds import run_seeds
 
     cell, started, loaded = task.cell, time.perf_counter(), _LOAD_S[0]
-    root = _scratch_root()
-    clear_stale_scratch(root)
     with tempfile.TemporaryDirectory(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-",
-                                     dir=root) as scratch:
+                                     dir=_scratch_root()) as scratch:
         tmp = Path(scratch) / "runs"  # a grid point's root is a sibling: inside scratch
         for seed, files in task.files.items():
             _unpack(cell.path(tmp, seed), files)
@@ -128,14 +127,16 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
     return Result(files, summaries, time.perf_counter() - started, _LOAD_S[0] - loaded)
 
 
-def clear_stale_scratch(root: str | None) -> None:
+def clear_stale_scratch(*roots: str | Path) -> None:
     """Remove the scratch folders of workers that are gone: a SIGKILL skips their cleanup,
     and in /dev/shm they would hold memory until a reboot. A folder whose process is
-    alive (or whose pid was reused) is left alone."""
-    for path in Path(root or tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*-*"):
-        pid = path.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
-        if pid.isdigit() and not _alive(int(pid)):
-            shutil.rmtree(path, ignore_errors=True)
+    alive (or whose pid was reused) is left alone. A worker calls it once, at its start:
+    a dead worker's replacement (or the next sweep's workers) then clear its folder."""
+    for root in roots or (SHM, tempfile.gettempdir()):
+        for path in Path(root).glob(f"{SCRATCH_PREFIX}*-*"):
+            pid = path.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+            if pid.isdigit() and not _alive(int(pid)):
+                shutil.rmtree(path, ignore_errors=True)
 
 
 def _alive(pid: int) -> bool:
@@ -148,7 +149,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _scratch_root(shm: Path = Path("/dev/shm")) -> str | None:
+def _scratch_root(shm: Path = SHM) -> str | None:
     """Memory-backed /dev/shm where there is one with room: the run group fsyncs every file
     it writes, which costs tens of ms per cell on a disk and buys nothing in a scratch
     folder the driver copies from (it writes durably itself). A container's default

@@ -37,7 +37,7 @@ def apply_env(env: dict[str, str]) -> None:
 
 
 def setup() -> None:
-    from offbench.sweep.cells import cache_datasets
+    from offbench.sweep.cells import cache_datasets, clear_stale_scratch
     from offbench.train.loop import skip_dynamo_import
 
     torch.set_num_threads(1)
@@ -45,6 +45,7 @@ def setup() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to answer
     _die_with_parent()
     cache_datasets()
+    clear_stale_scratch()  # in /dev/shm and the temp folder: either may hold a dead one's
 
 
 def _die_with_parent() -> None:
