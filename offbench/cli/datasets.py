@@ -10,7 +10,7 @@ from rich.table import Table
 from rich.text import Text
 
 from offbench.cli import datasets_app
-from offbench.cli._common import console, fail, print_json
+from offbench.cli._common import console, fail, fitted_table, print_json
 from offbench.data import catalog_entries, dataset_rows, load_dataset, not_installed, store
 from offbench.data.ids import parse_id
 
@@ -29,22 +29,23 @@ def list_cmd(
     if json_out:
         print_json(rows)
         return
-    table = Table(title=Text(f"datasets (store: {store.datasets_root()})"))
-    for col in ("id", "env", "steps", "episodes", "size", "status"):
-        table.add_column(col, justify="right" if col in ("steps", "episodes", "size") else "left")
-    for r in rows:
-        size = f"{r['size'] / 1e6:.2f} MB" if r.get("size") else ""
-        status = r["status"] + (f": {'; '.join(r['problems'])}" if r.get("problems") else "")
-        if r.get("superseded_by"):
-            status += f" (superseded by {r['superseded_by']})"
-        # Ids, statuses and metadata may come from a hostile mirror or manifest: shown
-        # as plain text, never parsed as rich markup (a stray '[/]' would crash the table).
-        cells = (r["id"], r.get("env_id") or "", r.get("total_steps") or "",
-                 r.get("total_episodes") or "", size, status)
-        table.add_row(*(Text(str(c)) for c in cells))
-    console.print(table)
+    console.print(fitted_table(
+        Text(f"datasets (store: {store.datasets_root()})"),
+        ("id", "env", "steps", "episodes", "size", "status"), [_list_row(r) for r in rows],
+        whole=("id",), drop=("env", "episodes", "size"), right=("steps", "episodes", "size")))
     if not rows:
         console.print("no datasets yet: `offbench collect ...` or `offbench download ID`")
+
+
+def _list_row(r: dict) -> tuple:
+    # Ids, statuses and metadata may come from a hostile mirror or manifest: the caller
+    # shows them as plain Text, never parsed as rich markup (a stray '[/]' would crash).
+    size = f"{r['size'] / 1e6:.2f} MB" if r.get("size") else ""
+    status = r["status"] + (f": {'; '.join(r['problems'])}" if r.get("problems") else "")
+    if r.get("superseded_by"):
+        status += f" (superseded by {r['superseded_by']})"
+    return (r["id"], r.get("env_id") or "", r.get("total_steps") or "",
+            r.get("total_episodes") or "", size, status)
 
 
 @datasets_app.command("info")

@@ -5,11 +5,10 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import typer
-from rich.table import Table
 from rich.text import Text
 
 from offbench.cli import app
-from offbench.cli._common import console, err_console, fail, print_json
+from offbench.cli._common import console, err_console, fail, fitted_table, print_json
 
 _BACKENDS = ("local", "ray")
 
@@ -167,15 +166,13 @@ def _show_plan(plan: dict[str, Any], json_out: bool) -> None:
     if json_out:
         print_json(plan)
         return
-    table = Table(title=f"sweep plan: {plan['cells_to_run']} cell(s) to run, "
-                  f"{plan['cells_complete']} already complete")
-    for col in ("algorithm", "dataset", "grid point", "seeds", "seed-updates", "status"):
-        table.add_column(col, justify="right" if col == "seed-updates" else "left")
-    for c in plan["cells"]:
-        table.add_row(c["algo"], c["dataset"], c["grid"] or "", c["seeds_text"],
-                      str(c["seed_updates"]),
-                      "to run" if c["status"] == "queued" else "complete, kept")
-    console.print(table)
+    rows = [(c["algo"], c["dataset"], c["grid"] or "", c["seeds_text"], c["seed_updates"],
+             "to run" if c["status"] == "queued" else "complete, kept") for c in plan["cells"]]
+    console.print(fitted_table(
+        f"sweep plan: {plan['cells_to_run']} cell(s) to run, {plan['cells_complete']} already "
+        "complete", ("algorithm", "dataset", "grid point", "seeds", "seed-updates", "status"),
+        rows, whole=("algorithm", "dataset", "grid point"), drop=("seed-updates",),
+        right=("seed-updates",)))
     for algo, r in plan["rates"].items():
         console.print(Text(f"rate {algo}: {r['seed_updates_per_s']:.0f} seed-updates/s "
                            f"(from {r['source']})"))
