@@ -5,9 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from tests._cli import run_subprocess
-
 from offbench.data.catalog import standard_ids
+from tests._cli import run_subprocess
 
 ROOT = Path(__file__).resolve().parents[1]
 

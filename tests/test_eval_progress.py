@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from offbench.train.progress import Display
 from tests._agent_fixtures import install_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,3 +66,22 @@ def test_quiet_shows_no_progress_on_a_terminal(tmp_path):
     assert code == 0, out.decode(errors="replace")[-2000:]
     assert b"final evaluation" in out and b"seed-updates/s eval" not in out
     assert b"w0 seeds" not in out
+
+
+def test_without_a_terminal_the_display_prints_plain_progress_lines(capsys):
+    with Display(["dql seeds 0-1", "dql seeds 2"], [200, 100], quiet=False,
+                 plain_every=0.0) as display:
+        display.handle(0, {"state": "training"})
+        display.handle(0, {"updates": 50, "seeds": 2, "last_eval": [12.5, 13.0]})
+        display.handle(1, {"updates": 25, "seeds": 1, "last_eval": None})
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("progress: 100/300 seed-updates (33%)"), lines
+    assert lines[1].startswith("progress: 125/300 seed-updates (42%)"), lines
+    assert "last eval 12.5/13.0" in lines[1] and "ETA" in lines[1]
+
+
+def test_quiet_prints_no_plain_progress_line(capsys):
+    with Display(["dql seeds 0"], [100], quiet=True, plain_every=0.0) as display:
+        display.handle(0, {"updates": 50, "seeds": 1, "last_eval": None})
+    assert capsys.readouterr().err == ""

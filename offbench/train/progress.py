@@ -5,7 +5,9 @@ taking one event dict: ``{"state": "pretraining" | "training" | "waiting" | "don
 ``{"updates": n, "seeds": k, "last_eval": [...] | None}`` (n updates of a k-seed stack).
 A worker's reporter puts ``(row, event)`` on a multiprocessing queue that the parent
 drains into the display; the parent's reporter feeds the display directly. The display
-draws only on a terminal and never with ``--quiet`` / ``--json``.
+draws bars only on a terminal and never with ``--quiet`` / ``--json``. Without a terminal
+(a log file, CI, ``nohup``) it prints a plain line every ``PLAIN_EVERY_S`` instead, so a
+long run is never silent.
 """
 
 from __future__ import annotations
@@ -17,8 +19,11 @@ from typing import Any
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.text import Text
 
 Reporter = Callable[[dict[str, Any]], None]
+# Under a minute, so a log shows the run alive at least once a minute.
+PLAIN_EVERY_S = 30.0
 
 
 def ignore(event: dict[str, Any]) -> None:
@@ -39,9 +44,13 @@ class Display:
     """The rows of one `offbench eval`: updates done / total, seed-updates/s, last
     evaluation, ETA; a state column says what a row waits on (start-up, pre-training)."""
 
-    def __init__(self, labels: list[str], totals: list[int], quiet: bool) -> None:
+    def __init__(self, labels: list[str], totals: list[int], quiet: bool,
+                 plain_every: float = PLAIN_EVERY_S) -> None:
         console = Console(stderr=True)
         self.enabled = not quiet and console.is_terminal
+        self._console = console
+        self._plain_every = None if quiet or self.enabled else plain_every
+        self._t0 = self._last_plain = time.perf_counter()
         self._bar = Progress(
             TextColumn("{task.description}"), TextColumn("{task.fields[state]:<11}"),
             BarColumn(bar_width=16), TextColumn("{task.completed:>6.0f}/{task.total:.0f}"),
@@ -78,6 +87,22 @@ class Display:
         elapsed = time.perf_counter() - t0
         if elapsed > 0:
             self._bar.update(task, rate=f"{(self._done(task) - done0) / elapsed:.0f}")
+        self._maybe_plain_line()
+
+    def _maybe_plain_line(self) -> None:
+        now = time.perf_counter()
+        if self._plain_every is None or now - self._last_plain < self._plain_every:
+            return
+        self._last_plain = now
+        tasks = self._bar.tasks
+        done, total = sum(t.completed for t in tasks), sum(t.total or 0 for t in tasks)
+        rate = done / (now - self._t0)
+        eta = f", ETA {(total - done) / rate:.0f} s" if rate > 0 else ""
+        evals = [t.fields["last_eval"] for t in tasks if t.fields["last_eval"] != "-"]
+        last = f", last eval {' '.join(evals)}" if evals else ""
+        self._console.print(Text(f"progress: {done:.0f}/{total:.0f} seed-updates "
+                                 f"({100 * done / max(total, 1):.0f}%), {rate:.0f} "
+                                 f"seed-updates/s{eta}{last}"), soft_wrap=True)
 
     def _done(self, task) -> float:
         return self._bar.tasks[self._rows.index(task)].completed
