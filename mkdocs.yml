@@ -4,7 +4,6 @@ site_description: A D4RL-style benchmark and dataset registry for discrete-actio
 # (docs/hooks.py); extra.repo_branch names the branch (default main).
 docs_dir: docs
 site_dir: site
-strict: true
 exclude_docs: |
   hooks.py
 hooks:

@@ -12,6 +12,7 @@ the file on the forge instead and nothing is copied.
 from __future__ import annotations
 
 import logging
+import os
 import re
 import shutil
 from pathlib import Path
@@ -38,9 +39,10 @@ def _rewrite(match: re.Match, page, config) -> str:
     target = match.group(2)
     if _external(target):
         return match.group(0)
-    docs_dir = Path(config["docs_dir"]).resolve()
+    # normpath, not resolve: a linked folder may be a symlink and still belong to the repository.
+    docs_dir = Path(os.path.abspath(config["docs_dir"]))
     root = docs_dir.parent
-    path = (docs_dir / page.file.src_uri).parent.joinpath(target).resolve()
+    path = Path(os.path.normpath(docs_dir / page.file.src_uri / ".." / target))
     if path == docs_dir or docs_dir in path.parents or root not in path.parents:
         return match.group(0)  # a docs file: mkdocs checks it itself
     rel = path.relative_to(root).as_posix()
@@ -78,7 +80,7 @@ def on_page_content(html: str, page, config, files) -> str:
 
 
 def on_post_build(config) -> None:
-    root = Path(config["docs_dir"]).resolve().parent
+    root = Path(os.path.abspath(config["docs_dir"])).parent
     site = Path(config["site_dir"]) / COPY_DIR
     for rel in sorted(_to_copy):
         source, dest = root / rel, site / rel

@@ -1,4 +1,4 @@
-"""The Python API (offbench.fit / load_agent / evaluate) and the README's snippet of it."""
+"""The Python API (offbench.fit / load_agent / evaluate) and the docs' snippet of it (docs/api.md)."""
 
 from __future__ import annotations
 
@@ -15,21 +15,17 @@ import offbench
 from offbench.errors import DamagedDataError, InvalidInputError
 from offbench.train.runs import read_json, read_jsonl, run_path
 from tests._agent_fixtures import install_cartpole
+from tests._docs import docs_text
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"steps": 40, "eval_every": 20, "eval_episodes": 3, "hidden": (16,), "batch_size": 32,
          "quiet": True}
 
 
-def _readme() -> str:
-    # OFFBENCH_README: a draft README to check before it is merged into README.md.
-    return Path(os.environ.get("OFFBENCH_README") or ROOT / "README.md").read_text("utf-8")
-
-
 def test_the_readme_snippet_runs(tmp_path):
     found = re.search(r"<!-- api-snippet -->\s*```python\n(.*?)```\s*<!-- /api-snippet -->",
-                      _readme(), re.S)
-    assert found, "README.md has no ```python block between <!-- api-snippet --> markers"
+                      docs_text(), re.S)
+    assert found, "the docs have no ```python block between <!-- api-snippet --> markers"
     proc = subprocess.run([sys.executable, "-c", found.group(1)], cwd=tmp_path,
                           capture_output=True, text=True, timeout=300, env=os.environ.copy())
     assert proc.returncode == 0, proc.stderr

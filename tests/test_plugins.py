@@ -22,8 +22,9 @@ from offbench.errors import InvalidInputError
 from tests import test_agents, test_batched, test_losses
 from tests._agent_fixtures import cartpole_dataset, install_cartpole
 from tests._cli import one_line_failure, run_subprocess
+from tests._docs import docs_text
 
-# The README's "Writing a new method" listing, verbatim (test_readme_shows_this_listing).
+# The docs' "Writing a new method" listing, verbatim (test_docs_show_this_listing).
 DDQN = '''\
 """Double DQN (van Hasselt, Guez & Silver, AAAI 2016) as an offbench plugin.
 
@@ -175,8 +176,5 @@ def test_plugin_mistakes_are_one_line(plugin, tmp_path, algo, extra, pattern):
     assert not any(tmp_path.rglob("config.json"))  # refused before any run was started
 
 
-def test_readme_shows_this_listing():
-    # OFFBENCH_README: a draft README to check before it is merged.
-    path = os.environ.get("OFFBENCH_README") or Path(__file__).resolve().parents[1] / "README.md"
-    readme = Path(path).read_text(encoding="utf-8")
-    assert DDQN.strip() in readme
+def test_docs_show_this_listing():
+    assert DDQN.strip() in docs_text()  # docs/agents.md, "Writing a new method"

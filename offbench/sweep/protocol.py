@@ -12,7 +12,7 @@
     lr = [1e-4, 3e-4]             # a list is a grid: one cell per value
 
     [algo.cql]                    # only cql's cells (its options only)
-    alpha = 0.5
+    cql_alpha = 0.5
 
     [[group]]                     # some datasets' own settings (and their Q-error tables)
     datasets = ["offbench/gridworld/full-v1"]
