@@ -12,7 +12,7 @@ README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 
 # A fence with its language, optionally right below an HTML comment marker (<!-- runnable -->).
-BLOCK = re.compile(r"(?:<!--\s*(?P<marker>[\w -]+?)\s*-->\s*\n)?^```(?P<lang>\w*)\n(?P<code>.*?)^```",
+BLOCK = re.compile(r"(?:<!--\s*(?P<marker>[^>\n]+?)\s*-->\s*\n)?^```(?P<lang>\w*)\n(?P<code>.*?)^```",
                    re.M | re.S)
 FENCE = re.compile(r"^```.*?^```", re.M | re.S)
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")

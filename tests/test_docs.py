@@ -1,5 +1,12 @@
 """The documentation works as written: runnable snippets run, links resolve, protocol files load,
-the README stays a landing page, and the site builds with ``mkdocs build --strict``."""
+the README stays a landing page, and the site builds with ``mkdocs build --strict``.
+
+Markers, an HTML comment on the line above a fenced block (docs/development.md lists them):
+``<!-- runnable -->`` runs the block (bash or python) in an empty folder with its own
+OFFBENCH_HOME, and it must exit 0; ``<!-- runnable slow -->`` does too, as a slow test;
+``<!-- file: PATH -->`` writes the block to PATH in that folder first, for every runnable
+block of the same page. Every ```toml block with a protocol's keys must load as a protocol.
+"""
 
 from __future__ import annotations
 
@@ -31,7 +38,9 @@ def _snippet_env(tmp_path: Path) -> dict[str, str]:
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     shim = bin_dir / "offbench"
-    shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m offbench.cli "$@"\n')
+    # It finds this source tree's offbench whatever PYTHONPATH the snippet sets.
+    shim.write_text(f'#!/bin/sh\nPYTHONPATH="{ROOT}${{PYTHONPATH:+:$PYTHONPATH}}" '
+                    f'exec "{sys.executable}" -m offbench.cli "$@"\n')
     shim.chmod(0o755)
     path = os.pathsep.join([str(bin_dir), str(Path(sys.executable).parent), os.environ["PATH"]])
     python_path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
@@ -50,6 +59,11 @@ def test_runnable_snippet_exits_0(block, tmp_path):
                else [sys.executable, "-c", block.code])
     work = tmp_path / "work"
     work.mkdir()
+    for listing in blocks(block.page):  # the page's files (<!-- file: PATH -->) beside it
+        if listing.marker.startswith("file:"):
+            path = work / listing.marker.removeprefix("file:").strip()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(listing.code)
     proc = subprocess.run(command, cwd=work, env=_snippet_env(tmp_path), capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, f"{block.name} exited {proc.returncode}:\n{proc.stderr[-3000:]}"
