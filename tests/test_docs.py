@@ -29,8 +29,17 @@ PROTOCOL_KEYS = {"algos", "datasets", "seeds", "settings", "runs"}
 ALL_BLOCKS = [b for p in pages() for b in blocks(p)]
 RUNNABLE = [pytest.param(b, id=b.name, marks=[pytest.mark.slow] if "slow" in b.marker else [])
             for b in ALL_BLOCKS if b.marker.startswith("runnable")]
+
+
+def _looks_like_protocol(code: str) -> bool:
+    try:
+        return bool(PROTOCOL_KEYS & set(tomllib.loads(code)))
+    except tomllib.TOMLDecodeError:
+        return True  # bad TOML: load_protocol names the problem in the test
+
+
 PROTOCOLS = [pytest.param(b, id=b.name) for b in ALL_BLOCKS
-             if b.lang == "toml" and PROTOCOL_KEYS & set(tomllib.loads(b.code))]
+             if b.lang == "toml" and _looks_like_protocol(b.code)]
 
 
 def _snippet_env(tmp_path: Path) -> dict[str, str]:
