@@ -188,18 +188,36 @@ class NotRegularFileError(OSError):
     """A path that is a device, FIFO or folder where a regular file was expected."""
 
 
-def open_regular(path: str | Path) -> int:
+def open_regular(path: str | Path, follow_symlinks: bool = False) -> int:
     """A read-only fd on ``path``, only if it is a regular file.
 
     Files named by a manifest or a mirror index are untrusted: a symlink is not followed
     (``OSError`` with ``errno.ELOOP``), a FIFO is not waited on, and a device, FIFO or
     folder raises :class:`NotRegularFileError`. ``FileNotFoundError`` and permission
-    errors pass through; callers word them for their own context.
+    errors pass through; callers word them for their own context. A path the user typed
+    (``follow_symlinks``) may be a link, but what it ends at must still be a regular file.
     """
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)
+    if not follow_symlinks:
+        flags |= getattr(os, "O_NOFOLLOW", 0)
     fd = os.open(path, flags)
     if not stat.S_ISREG(os.fstat(fd).st_mode):
         os.close(fd)
         raise NotRegularFileError(f"{path} is not a regular file")
     os.set_blocking(fd, True)
     return fd
+
+
+class FileTooLargeError(OSError):
+    """A file over the size its reader accepts (read no further than that)."""
+
+
+def read_regular(path: str | Path, max_bytes: int, follow_symlinks: bool = False) -> bytes:
+    """All of a regular file of at most ``max_bytes``, opened as :func:`open_regular`
+    does; a longer one raises :class:`FileTooLargeError` after reading one byte past the
+    cap (``/dev/zero`` behind a link never gets this far: it is not a regular file)."""
+    with os.fdopen(open_regular(path, follow_symlinks), "rb") as f:
+        raw = f.read(max_bytes + 1)
+    if len(raw) > max_bytes:
+        raise FileTooLargeError(f"{path} is over {max_bytes:,} bytes")
+    return raw

@@ -18,13 +18,15 @@ from offbench.agents.registry import (
     builtin_names,
     display_order,
     get_algo,
+    is_registered,
     register,
     spec,
 )
 
 __all__ = ["ALGOS", "Agent", "AgentConfig", "AlgoSpec", "Batch", "NetAgent", "QAgent",
            "Transitions", "algo_names", "algo_origin", "builtin_names", "config_class",
-           "config_options", "display_order", "get_algo", "make_config", "register", "spec"]
+           "config_options", "display_order", "get_algo", "is_registered",
+           "make_config", "register", "spec"]
 
 # The built-in algorithms' names and entry points, read off their specs (for help texts).
 ALGOS: dict[str, str] = {name: spec(name).entry_point for name in builtin_names()}

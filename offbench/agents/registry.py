@@ -134,6 +134,12 @@ def algo_names() -> list[str]:
     return [s.name for s in registered] + sorted(set(_plugins()) - set(_REGISTRY))
 
 
+def is_registered(name: str) -> bool:
+    """Whether ``name`` is a registered algorithm or an installed plugin's, i.e. what the
+    user installed, not a ``package.module:Class`` path a file asks offbench to import."""
+    return name in _REGISTRY or name in _plugins()
+
+
 def builtin_names() -> list[str]:
     """The algorithms offbench itself ships, in display order."""
     return display_order(list(_BUILTINS))
@@ -265,5 +271,5 @@ def _register_builtins() -> None:
 _register_builtins()
 
 __all__ = ["CONSTRUCTOR", "AlgoSpec", "algo_names", "algo_origin", "builtin_names",
-           "check_constructor", "display_label", "display_order", "get_algo", "own_stackable",
-           "register", "spec", "spec_of_class"]
+           "check_constructor", "display_label", "display_order", "get_algo", "is_registered",
+           "own_stackable", "register", "spec", "spec_of_class"]

@@ -50,6 +50,10 @@ def sweep_cmd(
                                             "cells.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
+    allow_import: Annotated[bool, typer.Option("--allow-import", help="Let the protocol file "
+                                               "name algorithms as package.module:Class, "
+                                               "which imports (runs) that module; only for a "
+                                               "file you trust.")] = False,
 ) -> None:
     """Train every cell (algorithm x dataset x seed group x grid point) a protocol file
     names, into its runs folder, then build its leaderboard and Q-error tables and the
@@ -74,7 +78,7 @@ def sweep_cmd(
     proto = load_protocol(protocol, {
         "algos": _csv(algos), "datasets": _csv(datasets),
         "seeds": parse_seeds(seeds) if seeds else None, "num_updates": steps,
-        "sets": parse_sets(set_ or [])})
+        "sets": parse_sets(set_ or [])}, allow_import=allow_import)
     states = driver.plan(cells_of(proto), proto.runs)
     if dry_run:
         _show_plan(driver.estimate(states, proto.runs, _slots(backend, workers)), json_out)

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import InvalidInputError, did_you_mean
+from offbench.fs import FileTooLargeError, NotRegularFileError, read_regular
 
 _TOP = {"runs", "tables", "algos", "datasets", "seeds", "cell_seeds", "window", "committed",
         "settings", "algo", "group"}
@@ -103,29 +104,48 @@ class _Where:
         return self.error(key, f"unknown {what}.{hint or ' Known: ' + ', '.join(sorted(known))}")
 
 
+# A protocol is a page of TOML; anything bigger is the wrong file (or /dev/zero's cousin).
+MAX_PROTOCOL_BYTES = 1 << 20
+
+
 def read_protocol(path: str | Path) -> dict[str, Any]:
-    """The file's TOML, or one line saying where its syntax breaks."""
+    """The file's TOML, or one line saying why not. A protocol file is data people share,
+    read like every other input file: a regular file (a link to one is fine), never a
+    device, FIFO or folder (not waited on), at most :data:`MAX_PROTOCOL_BYTES`."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        raw = read_regular(p, MAX_PROTOCOL_BYTES, follow_symlinks=True)
+    except NotRegularFileError:
+        raise InvalidInputError(f"protocol file {p} is not a regular file (a device, FIFO or "
+                                "folder); pass a TOML file to --protocol") from None
+    except FileTooLargeError:
+        raise InvalidInputError(f"protocol file {p} is over the {MAX_PROTOCOL_BYTES >> 20} MiB "
+                                "cap for protocol files; pass the protocol's TOML file") from None
     except OSError as exc:
         raise InvalidInputError(f"cannot read protocol file {p} ({exc.strerror or exc}); "
                                 "pass an existing --protocol FILE") from None
     try:
-        return tomllib.loads(text)
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise InvalidInputError(f"{p}: not UTF-8 text, so not a TOML protocol file") from None
     except tomllib.TOMLDecodeError as exc:
         raise InvalidInputError(f"{p}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise InvalidInputError(f"{p}: not valid TOML (nested too deeply)") from None
 
 
-def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepProtocol:
+def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None,
+                  allow_import: bool = False) -> SweepProtocol:
     """Read and check a protocol file; ``overrides`` are the CLI's (``algos``,
-    ``datasets``, ``seeds`` as lists, ``num_updates``, ``sets``: a dict)."""
+    ``datasets``, ``seeds`` as lists, ``num_updates``, ``sets``: a dict). The file's
+    ``algos`` may name ``package.module:Class`` only with ``allow_import``; the command
+    line's own ``--algos`` is what the user typed, as ``offbench eval --algo`` takes it."""
     p = Path(path).absolute()
     doc, where, over = read_protocol(p), _Where(p), dict(overrides or {})
     for key in doc:
         if key not in _TOP:
             raise where.unknown(key, _TOP, "key")
-    algos = _algos(over.get("algos") or _list(doc, "algos", where, str), where)
+    algos = _algos(over.get("algos") or _file_algos(doc, where, allow_import), where)
     groups = tuple(_group(g, i, where, algos)
                    for i, g in enumerate(_tables(doc, "group", where)))
     datasets = over.get("datasets") or list(dict.fromkeys(
@@ -143,9 +163,29 @@ def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         algos=tuple(algos), datasets=tuple(datasets),
         seeds=tuple(over.get("seeds") or _seeds(doc.get("seeds", "0-4"), where)),
         cell_seeds=_positive(doc, "cell_seeds", where, None),
-        window=_positive(doc, "window", where, 5), committed=bool(doc.get("committed", False)),
+        window=_positive(doc, "window", where, 5), committed=_flag(doc, "committed", where),
         settings=settings, algo_settings=algo_settings, groups=groups, forced=forced)
+    _check_values(proto, where)
     return proto
+
+
+def _check_values(proto: SweepProtocol, where: _Where) -> None:
+    """Every cell's settings parsed as its run will parse them (an ``lr = "x"`` is this
+    file's mistake, one line now, not a failed cell after the sweep has started)."""
+    from offbench.agents import get_algo, make_config
+    from offbench.train.protocol import RunProtocol
+
+    seen = set()
+    for cell in cells_of(proto):
+        key = (cell.algo, repr(sorted(cell.settings.items())))
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            run_protocol, agent_over = RunProtocol.split(cell.settings)
+            run_protocol.apply_to(make_config(get_algo(cell.algo), agent_over))
+        except InvalidInputError as exc:
+            raise where.error(f"settings of {cell.algo}", str(exc)) from None
 
 
 def _typed(sets: dict[str, Any]) -> dict[str, Any]:
@@ -170,10 +210,18 @@ def _list(doc: dict, key: str, where: _Where, kind: type, required: bool = True)
     return value
 
 
-def _text(doc: dict, key: str, where: _Where, default: str) -> str:
+def _text(doc: dict, key: str, where: _Where, default: str,
+          what: str = "a path relative to the protocol file") -> str:
     value = doc.get(key, default)
     if not isinstance(value, str):
-        raise where.error(key, "expected a string (a path relative to the protocol file)")
+        raise where.error(key, f"expected a string ({what}), got {value!r}")
+    return value
+
+
+def _flag(doc: dict, key: str, where: _Where) -> bool:
+    value = doc.get(key, False)
+    if not isinstance(value, bool):
+        raise where.error(key, f"expected true or false, got {value!r}")
     return value
 
 
@@ -211,6 +259,20 @@ def _algos(names: list[str], where: _Where) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def _file_algos(doc: dict, where: _Where, allow_import: bool) -> list[str]:
+    """The file's algorithms, refused before anything is imported when one is an import
+    path (a shared file must not run code on a --dry-run) and the user did not opt in."""
+    from offbench.agents import is_registered
+
+    names = _list(doc, "algos", where, str)
+    for name in names:
+        if ":" in name and not allow_import and not is_registered(name):
+            raise where.error("algos", f"'{name}' is an import path, not a registered "
+                              "algorithm; a protocol file imports no code unless you pass "
+                              "--allow-import (only for a file you trust)")
+    return names
+
+
 def _check_datasets(datasets: list[str], where: _Where) -> None:
     """Known without loading: installed, in the catalog (downloaded on first use), Minari."""
     from offbench.data import known_ids
@@ -227,9 +289,10 @@ def _group(doc: dict, i: int, where: _Where, algos: list[str]) -> Group:
     for k in doc:
         if k not in _GROUP:
             raise where.unknown(f"{key}.{k}", _GROUP, "group key")
-    return Group(name=str(doc.get("name", f"group{i}")),
-                 datasets=tuple(_list(doc, "datasets", _Sub(where, key), str)),
-                 qerror=bool(doc.get("qerror", False)),
+    sub = _Sub(where, key)
+    return Group(name=_text(doc, "name", sub, f"group{i}", "the group's name"),
+                 datasets=tuple(_list(doc, "datasets", sub, str)),
+                 qerror=_flag(doc, "qerror", sub),
                  settings=_settings(doc.get("settings", {}), f"{key}.settings", where, algos))
 
 
