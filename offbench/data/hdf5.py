@@ -25,8 +25,7 @@ import gymnasium as gym
 import h5py
 import numpy as np
 
-from offbench.data.dataset import check_env_fields
-from offbench.data.integrity import check_arrays
+from offbench.data.integrity import check_arrays, check_metadata
 from offbench.errors import DamagedDataError, InvalidInputError
 from offbench.fs import NotRegularFileError, finish_file, open_regular
 
@@ -247,7 +246,7 @@ def _metadata(f: h5py.File, path: str) -> dict[str, Any]:
         meta = None
     if not isinstance(raw, (str, bytes)) or not isinstance(meta, dict):
         raise DamagedDataError(f"{path}: its metadata is not a JSON object")
-    check_env_fields(meta, path)
+    check_metadata(meta, path)
     return meta
 
 

@@ -34,7 +34,7 @@ from minari.serialization import serialize_space
 from offbench.data.dataset import Dataset, next_observations_from
 from offbench.data.hdf5 import ARRAYS, check_layout, read_checked, write_h5
 from offbench.data.ids import MAX_SEGMENTS, DatasetId, NotInstalledError, join_under, parse_id
-from offbench.data.integrity import check_arrays
+from offbench.data.integrity import check_arrays, check_metadata
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError
 from offbench.fs import (
     NotRegularFileError,
@@ -390,6 +390,8 @@ def _check_content(did: str, folder: Path, manifest: dict[str, Any]) -> None:
     """The strict content check, plus agreement between file, metadata and manifest."""
     try:
         arrays, meta, _, _ = read_checked(folder / DATA_FILE, where=DATA_FILE)
+        if isinstance(manifest.get("metadata"), dict):  # what `datasets info` shows
+            check_metadata(manifest["metadata"], MANIFEST)
         if meta.get("dataset_id", did) != did:
             raise DamagedDataError(f"its data names id {str(meta['dataset_id'])[:80]!r}")
         digest = manifest.get("content_sha256")

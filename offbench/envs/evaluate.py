@@ -57,6 +57,10 @@ def make_eval_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
     except gym.error.Error as exc:
         hint = did_you_mean(env_id, gym.registry.keys())
         raise OffbenchError(f"cannot make evaluation env '{env_id}' ({exc}).{hint}") from None
+    except (TypeError, ValueError) as exc:  # the dataset's env_spec kwargs, refused by the env
+        raise OffbenchError(f"cannot make evaluation env '{env_id}' with the dataset's env_spec "
+                            f"kwargs {sorted(kwargs)} ({str(exc)[:200]}); re-collect the "
+                            "dataset or fix its env_spec") from None
     if not isinstance(envs.single_observation_space, gym.spaces.Box | gym.spaces.Discrete):
         # A Minari dataset with Dict observations loads flattened, but its env still emits
         # Dicts: the agent would see another observation than it trained on.

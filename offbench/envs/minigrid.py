@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import gymnasium
 
+from offbench.errors import InvalidInputError
+
 # offbench id -> (MiniGrid's id, its max_steps: MiniGrid's own episode limit, which the
 # registered TimeLimit repeats so a dataset's env_spec records it)
 MINIGRID_VARIANTS = {
@@ -25,6 +27,13 @@ MINIGRID_VARIANTS = {
 def make_image_env(minigrid_id: str, **kwargs) -> gymnasium.Env:
     """MiniGrid's ``minigrid_id`` seen through ``ImgObsWrapper`` (the image alone)."""
     from offbench.envs.extras import require_extra
+
+    if minigrid_id not in {m for m, _ in MINIGRID_VARIANTS.values()}:
+        # Only the ids registered above: kwargs come from a dataset's env_spec, and an id
+        # like ``module:Env`` would make Gymnasium import that module.
+        raise InvalidInputError(f"minigrid_id {str(minigrid_id)[:80]!r} is not one of "
+                                f"offbench's MiniGrid variants "
+                                f"({', '.join(m for m, _ in MINIGRID_VARIANTS.values())})")
 
     require_extra(minigrid_id)
     from minigrid.wrappers import ImgObsWrapper  # importing minigrid registers its ids

@@ -195,6 +195,36 @@ def test_hostile_content_with_matching_hashes_is_refused_at_install(mirror_root)
     assert not list((store.offbench_home() / "downloads").rglob("*.part"))
 
 
+def _cartpole_spec(kwargs: dict) -> str:
+    return json.dumps({"id": "CartPole-v1", "entry_point": "x", "kwargs": kwargs})
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"env_spec": _cartpole_spec({"render_mode": "human"})}, "env_spec kwargs render_mode"),
+    ({"env_spec": _cartpole_spec({"gravity": 20.0})}, "env_spec kwargs 'gravity' is not an "
+     "argument of CartPole-v1"),
+    ({"ref_max_score": "500"}, "ref_max_score is '500', not a finite number"),
+    ({"ref_min_score": float("nan")}, "ref_min_score is 'nan', not a finite number"),
+])
+def test_hostile_metadata_with_matching_hashes_is_refused_at_install(mirror_root, change,
+                                                                     field):
+    """Issue 30: a mirror of a non-standard id, every hash valid, the metadata hostile in
+    both the data file and the manifest: refused in one line, nothing installed."""
+    with h5py.File(mirror_root / DATA_REL, "r+") as f:
+        f.attrs["metadata"] = json.dumps({**json.loads(f.attrs["metadata"]), **change})
+    manifest = mirror_root / "test/cartpole/random-v0/manifest.json"
+    m = json.loads(manifest.read_text())
+    m["metadata"].update(change)
+    manifest.write_text(json.dumps(m))
+    reindex(mirror_root)
+    assert store_snapshot() == {}
+    proc = run_subprocess("download", DID, "--remote", mirror_root.as_uri(), timeout=120)
+    one_line_failure(proc, field)
+    assert f"refusing to install {DID}" in " ".join(proc.stderr.split())
+    assert store_snapshot() == {} and not store.exists(DID)  # the store is as it was
+    assert not list((store.offbench_home() / "downloads").rglob("*.part"))
+
+
 # ---- item 9: sizes and non-regular files -----------------------------------------------
 
 

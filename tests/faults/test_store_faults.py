@@ -157,6 +157,11 @@ def _meta_build(**changes):
     return build
 
 
+def _spec_build(kwargs):
+    """CartPole metadata whose env_spec carries ``kwargs``."""
+    return _meta_build(env_spec=json.dumps({"id": "CartPole-v1", "kwargs": kwargs}))
+
+
 def _external_link(path, did="evil/x-v0"):
     other = path.parent.parent / "other.h5"
     with h5py.File(other, "w") as f:
@@ -249,6 +254,25 @@ CASES = {
     "huge_obs_space": (_meta_build(observation_space=json.dumps(
         {"type": "Box", "dtype": "float32", "shape": [10**9], "low": 0, "high": 1})),
         "observation space"),
+    # issue 30: metadata that evaluation and the tables would trip over later
+    "render_mode": (_spec_build({"render_mode": "human"}), "env_spec kwargs render_mode 'human'"),
+    "kwarg_the_env_rejects": (_spec_build({"gravity": 20.0}),
+                              "env_spec kwargs 'gravity' is not an argument of CartPole-v1"),
+    "kwarg_of_gym_make": (_spec_build({"max_episode_steps": 10**9}),
+                          "'max_episode_steps' is gymnasium.make's own"),
+    "kwarg_of_make_vec": (_spec_build({"vectorization_mode": "async"}),
+                          "'vectorization_mode' is gymnasium.make's own"),
+    "kwargs_not_an_object": (_spec_build(["gravity"]), "env_spec kwargs is a JSON list"),
+    "kwarg_swaps_the_env": (_meta_build(env_id="offbench/MiniGrid-DoorKey-5x5-image-v0",
+                                        env_spec=json.dumps({"id": "x", "kwargs": {
+                                            "minigrid_id": "this:Zen"}})),
+                            "env_spec kwargs minigrid_id = 'this:Zen'"),
+    "ref_score_string": (_meta_build(ref_min_score="22"), "ref_min_score is '22', not a finite"),
+    "ref_score_bool": (_meta_build(ref_max_score=True), "ref_max_score is 'True'"),
+    "ref_score_nan": (_meta_build(ref_max_score=float("nan")), "ref_max_score is 'nan'"),
+    "ref_score_inf": (_meta_build(ref_min_score=float("-inf")), "ref_min_score is '-inf'"),
+    "ref_score_huge_int": (_meta_build(ref_min_score=10**400), "ref_min_score is"),
+    "ref_score_list": (_meta_build(ref_min_score=[1]), "ref_min_score is '[1]'"),
     "external_link": (_external_link, "ExternalLink"),
     "soft_link": (_soft_link, "SoftLink"),
     "external_raw_storage": (_external_raw, "external file"),
@@ -613,3 +637,25 @@ def test_info_of_a_damaged_dataset_says_damaged():
     proc = run_subprocess("datasets", "info", "t/odd-v0", "--json", timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["status"].startswith("DAMAGED: pipe is not a regular file")
+
+
+# ---- issue 30: kwargs that reach the evaluation env anyway -----------------------------
+
+
+def test_an_env_rejecting_its_kwargs_at_evaluation_is_one_line():
+    """A dataset installed before the metadata checks: the env's TypeError is one line."""
+    from offbench.envs.evaluate import make_eval_env
+    from offbench.errors import OffbenchError
+
+    with pytest.raises(OffbenchError, match=r"cannot make evaluation env 'CartPole-v1' with "
+                       r"the dataset's env_spec kwargs \['gravity'\]"):
+        make_eval_env("CartPole-v1", 2, gravity=20.0)
+
+
+def test_a_minigrid_id_from_kwargs_that_imports_is_refused_before_importing():
+    code = ("import sys\nfrom offbench.envs.minigrid import make_image_env\ntry:\n"
+            "    make_image_env('this:Zen')\nexcept Exception as e:\n    print(type(e).__name__)\n"
+            "print('this' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.stdout.split() == ["InvalidInputError", "False"], p.stdout + p.stderr
+    assert "Beautiful is better" not in p.stdout
