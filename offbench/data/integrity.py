@@ -165,7 +165,7 @@ def _check_env_kwargs(meta: dict[str, Any], where: str) -> None:
             raise DamagedDataError(f"{where}: env_spec kwargs {key!r} is gymnasium.make's own "
                                    "(how evaluation builds the env), not the env's; offbench "
                                    "refuses it")
-        if key in registered.kwargs and value != registered.kwargs[key]:
+        if key in registered.kwargs and value != _as_json(registered.kwargs[key]):
             raise DamagedDataError(
                 f"{where}: env_spec kwargs {key} = {str(value)[:40]!r}, but {env_id} is "
                 f"registered with {registered.kwargs[key]!r} (another env under its id); "
@@ -176,6 +176,14 @@ def _check_env_kwargs(meta: dict[str, Any], where: str) -> None:
         raise DamagedDataError(
             f"{where}: env_spec kwargs {unknown[0][:40]!r} is not an argument of {env_id} "
             f"(it takes {', '.join(sorted(accepted)) or 'none'}); offbench refuses it")
+
+
+def _as_json(value: Any) -> Any:
+    """A registered value as the dataset's JSON records it (a tuple as a list)."""
+    try:
+        return json.loads(json.dumps(value))
+    except (TypeError, ValueError):
+        return value
 
 
 # Keywords gymnasium.make and make_vec consume themselves instead of passing them to the

@@ -659,3 +659,15 @@ def test_a_minigrid_id_from_kwargs_that_imports_is_refused_before_importing():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.stdout.split() == ["InvalidInputError", "False"], p.stdout + p.stderr
     assert "Beautiful is better" not in p.stdout
+
+
+def test_every_registered_envs_own_env_spec_passes_the_metadata_check():
+    """The kwargs checks refuse what a dataset adds, never what Gymnasium itself records."""
+    import gymnasium as gym
+
+    from offbench.data.integrity import check_metadata
+
+    specs = [s for s in gym.registry.values() if isinstance(s.entry_point, str)]
+    assert any(s.kwargs for s in specs)  # some carry kwargs (the MiniGrid variants' ids)
+    for s in specs:
+        check_metadata({"env_id": s.id, "env_spec": s.to_json()}, s.id)
