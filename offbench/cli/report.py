@@ -115,20 +115,34 @@ def build_cmd(
 
 @leaderboard_app.command("serve")
 def serve_cmd(
-    port: Annotated[int, typer.Option("--port", help="Port on 127.0.0.1 (0: any free "
-                                      "one).")] = 8000,
-    dir_: Annotated[str, typer.Option("--dir", help="The site folder, or a leaderboard "
-                                      "folder holding site/.")] = f"{DEFAULT_RUNS}/leaderboard",
+    port: Annotated[int, typer.Option("--port", help="Port (0: any free one).")] = 8000,
+    dir_: Annotated[str | None, typer.Option(
+        "--dir", help=f"The site folder, or a leaderboard folder holding site/ (default: "
+        f"{DEFAULT_RUNS}/leaderboard, else the committed leaderboards/site of a "
+        "checkout).")] = None,
+    host: Annotated[str, typer.Option("--host", help="Address to listen on (default "
+                                      "127.0.0.1: this machine only); requests must name "
+                                      "it in their Host header.")] = "127.0.0.1",
 ) -> None:
     """Serve the leaderboard website on 127.0.0.1 and print its URL (Ctrl-C stops).
 
-    Example: `offbench leaderboard serve` (runs/leaderboard/site/);
+    Only regular files inside the folder are served (a symlink leaving it is a
+    404), and only to requests whose Host header names the address served
+    (127.0.0.1 or localhost with the port), so no other web page can read it.
+
+    Example: `offbench leaderboard serve` (runs/leaderboard/site/, or in a
+    fresh clone the committed leaderboards/site/);
     `offbench leaderboard serve --dir my-board --port 8080`.
     """
-    from offbench.report.site.server import make_server, site_folder, url_of
+    from offbench.report.site.server import default_site, make_server, site_folder, url_of
 
-    folder = site_folder(dir_)
-    server = make_server(folder, port)
+    if dir_ is None:
+        folder, note = default_site(f"{DEFAULT_RUNS}/leaderboard")
+        if note:
+            console.print(note, highlight=False)
+    else:
+        folder = site_folder(dir_)
+    server = make_server(folder, port, host=host)
     console.print(f"serving {folder} at {url_of(server)} (Ctrl-C to stop)", highlight=False)
     try:
         server.serve_forever()

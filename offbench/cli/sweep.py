@@ -75,6 +75,8 @@ def sweep_cmd(
         "algos": _csv(algos), "datasets": _csv(datasets),
         "seeds": parse_seeds(seeds) if seeds else None, "num_updates": steps,
         "sets": parse_sets(set_ or [])})
+    if not no_tables:
+        _check_tables_folder(proto, dry_run)
     states = driver.plan(cells_of(proto), proto.runs)
     if dry_run:
         _show_plan(driver.estimate(states, proto.runs, _slots(backend, workers)), json_out)
@@ -152,6 +154,19 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
     return {"out": str(proto.tables), "qerror": qerror, "qerror_kept": kept,
             "leaderboards": built["datasets"], "written": len(built["written"]),
             "site": site["index"]}
+
+
+def _check_tables_folder(proto, dry_run: bool) -> None:
+    """Before any cell: the tables folder must be offbench's (see
+    ``offbench.report.folders``), besides the protocol file and runs folders it may
+    hold; a real run marks it now, so the table step after the cells finds it so."""
+    from offbench.report.folders import check_owned, claim_folder
+
+    if proto.tables is None:
+        return
+    keep = [proto.path, proto.runs, *proto.runs.parent.glob(f"{proto.runs.name}@*")]
+    flag = f"the tables folder of {proto.path},"
+    (check_owned if dry_run else claim_folder)(proto.tables, keep, flag)
 
 
 def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:

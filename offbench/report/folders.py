@@ -18,17 +18,29 @@ same. Two rules:
   there is refused);
 - report commands never train into a committed runs folder (only the regeneration's
   ``offbench sweep`` does).
+
+Folders the user owns: offbench writes tables and the website only into a folder that is
+missing, empty, or carries its own marker ``.offbench-leaderboard`` (written into every
+folder it builds into) or ``COMMITTED.md`` (the committed leaderboard, which predates the
+marker). A folder holding anything else is the user's: ``--out`` there is refused in one
+line before anything is written, so a README or a site/ of theirs is never replaced.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterable
 from pathlib import Path
 
 from offbench.errors import InvalidInputError
-from offbench.fs import atomic_write
+from offbench.fs import atomic_write, make_dirs
 
 MARKER = "COMMITTED.md"
 TABLES = "leaderboard"  # the default tables folder inside a runs folder
+OWNED = ".offbench-leaderboard"  # in every folder offbench builds tables into
+OWNED_TEXT = ("offbench builds leaderboard tables and the website into this folder "
+              "(`offbench leaderboard build`) and may replace any file in it.\n")
+COMMITTED_DIR = "leaderboards"  # the committed leaderboard in a checkout
 REGENERATE = "offbench sweep --protocol leaderboards/protocol.toml"
 MARKER_TEXT = (
     "# Committed leaderboard\n\n"
@@ -81,3 +93,29 @@ def check_can_train(runs_dir: str | Path, todo: list[str], what: str) -> None:
             f"{runs_dir}, inside the committed leaderboard {root} (it holds {MARKER}); "
             "drop --runs to train into runs/ (the default), or pass another --runs folder"
         )
+
+
+def check_owned(out: str | Path, keep: Iterable[str | Path] = (), flag: str = "--out") -> None:
+    """Refuse ``out`` when it holds files offbench did not write: it must be missing,
+    empty, or hold :data:`OWNED` or :data:`MARKER`. ``keep``: paths that may be there
+    already (the runs folder read, the protocol file), so they do not make it foreign."""
+    out = Path(out)
+    if not out.is_dir() or (out / OWNED).is_file() or (out / MARKER).is_file():
+        return  # missing: made here; a file: check_writable names it
+    kept = {os.path.realpath(p) for p in keep}
+    foreign = sorted(e.name for e in os.scandir(out) if os.path.realpath(e.path) not in kept)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise InvalidInputError(
+            f"{flag} {out} holds files offbench did not write ({shown}); name an empty or "
+            f"new folder (offbench writes only into folders it marked with {OWNED})")
+
+
+def claim_folder(out: str | Path, keep: Iterable[str | Path] = (), flag: str = "--out") -> Path:
+    """:func:`check_owned`, then make ``out`` and mark it as offbench's."""
+    check_owned(out, keep, flag)
+    out = make_dirs(out)
+    if not (out / OWNED).is_file():
+        atomic_write(out / OWNED, OWNED_TEXT)
+    return out
+

@@ -31,9 +31,9 @@ import numpy as np
 from filelock import FileLock
 
 from offbench.errors import InvalidInputError
-from offbench.fs import atomic_write, make_dirs, temp_name
+from offbench.fs import atomic_write, temp_name
 from offbench.report import stats
-from offbench.report.folders import REGENERATE, tables_folder
+from offbench.report.folders import REGENERATE, claim_folder, tables_folder
 from offbench.report.protocols import check_like_for_like
 from offbench.report.runs_index import Run, RunIndex, dataset_folder, scan_runs
 
@@ -87,14 +87,16 @@ def dump_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
 
 
-def check_writable(out: Path) -> Path:
-    """Create ``out`` and prove a file can be made there, before any work starts.
+def check_writable(out: Path, keep: Iterable[str | Path] = ()) -> Path:
+    """Create ``out`` and prove a file can be made there, before any work starts; a
+    folder of the user's (files offbench did not write besides ``keep``) is refused and
+    left as it was, and one that is not is marked as offbench's (``folders.claim_folder``).
 
     A permission, read-only or full-disk error stays an ``OSError`` (the CLI names it in
     one line); a path through a regular file is a bad ``--out``.
     """
     try:
-        make_dirs(out)
+        claim_folder(out, keep)
     except (FileExistsError, NotADirectoryError):
         raise InvalidInputError(f"--out {out} is not a folder; pass a folder for the tables"
                                 ) from None
@@ -532,7 +534,7 @@ def build_leaderboards(
             f"`offbench eval --out {runs}` or pass --runs DIR")
     todo = sorted(datasets) if datasets is not None else index.datasets()
     mixed = check_protocols(index, todo, allow_mixed)
-    check_writable(out)  # after the runs folder is known to exist: out may lie inside it
+    check_writable(out, keep=[runs])  # after the runs folder is known to exist: out may hold it
     written: list[str] = []
     with locked(out):
         for did in todo:

@@ -319,7 +319,7 @@ def run_qerror(
     if not algos or not seeds:
         raise InvalidInputError("qerror needs at least one --algo and one seed")
     check_q_learners(algos)
-    runs_dir, out = Path(runs_dir), check_writable(tables_folder(runs_dir, out))
+    runs_dir, out = Path(runs_dir), check_writable(tables_folder(runs_dir, out), keep=[runs_dir])
     per_algo = options_for(algos, dict(overrides or {}))
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
     cache: dict[float, dict[str, Any]] = {}
