@@ -31,6 +31,11 @@ class DivergedError(OffbenchError):
     """Training produced a non-finite loss or metric."""
 
 
+class AgentOutputError(OffbenchError):
+    """An agent (a plug-in, mostly) returned what the Agent protocol rules out, e.g. an
+    action outside the environment's action space."""
+
+
 class BadProtocolError(OffbenchError):
     """A run protocol that cannot be honoured (options differ from a run being resumed, ...)."""
 

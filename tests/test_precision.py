@@ -74,7 +74,7 @@ def test_resume_with_another_precision_is_refused(dataset_id, tmp_path):
     summary = run_path(out, dataset_id, "dql", 0) / "summary.json"
     before = summary.read_text()
     proc = _eval(dataset_id, out, "--precision", "bf16", "--resume", steps=200)
-    one_line_failure(proc, "options precision differ from the checkpoint's")
+    one_line_failure(proc, "the run's precision is 'fp32', this command asks for 'bf16'; resume with --precision fp32")
     assert summary.read_text() == before  # the fp32 run is left as it was
     # The same precision continues the run.
     assert _eval(dataset_id, out, "--resume", steps=200).returncode == 0

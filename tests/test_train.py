@@ -148,13 +148,13 @@ def test_resume_of_a_complete_run_returns_it_and_can_extend_it(cartpole, tmp_pat
 def test_checkpoint_from_another_algorithm_is_refused(cartpole, tmp_path):
     train("dql", cartpole, _cfg(num_updates=100), tmp_path / "r", quiet=True)
     (tmp_path / "r" / "summary.json").unlink()
-    with pytest.raises(OffbenchError, match="written by algorithm 'dql', not 'cql'"):
+    with pytest.raises(OffbenchError, match="the run's algo is 'dql', this command asks for 'cql'; resume with --algo dql"):
         train("cql", cartpole, _cfg("cql", num_updates=100), tmp_path / "r", resume=True)
 
 
 def test_resume_with_changed_options_is_refused(cartpole, tmp_path):
     train("dql", cartpole, _cfg(num_updates=100), tmp_path / "r", quiet=True)
-    with pytest.raises(OffbenchError, match="options lr differ"):
+    with pytest.raises(OffbenchError, match="the run's lr is 0.0003, this command asks for 0.001; resume with --set lr=0.0003"):
         train("dql", cartpole, _cfg(num_updates=200, lr=1e-3), tmp_path / "r", resume=True)
 
 

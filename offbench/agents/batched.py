@@ -98,6 +98,8 @@ class StackOfOne:
         self.config = agent.config
         if callable(getattr(agent, "pretrain", None)):
             self.pretrain = lambda data, generators: agent.pretrain(data, generators[0])
+        if callable(getattr(agent, "q_values", None)):
+            self.q_values = lambda obs: torch.as_tensor(agent.q_values(obs[0])).unsqueeze(0)
 
     def update(self, batch) -> dict[str, Any]:
         metrics = self.agent.update(type(batch)(*[x[0] for x in batch]))

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from offbench.errors import OffbenchError, did_you_mean
+from offbench.errors import AgentOutputError, OffbenchError, did_you_mean
 
 # Evaluation seeds live far from collection seeds (0..) so no evaluation episode
 # replays a dataset episode; every evaluation of a run uses the same seeds.
@@ -68,17 +69,20 @@ def make_eval_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
     return envs
 
 
-def evaluate(agent, envs: gym.vector.VectorEnv, seed: int) -> list[float]:
+def evaluate(agent, envs: gym.vector.VectorEnv, seed: int, who: str = "the agent"
+             ) -> list[float]:
     """Return of the first episode of every sub-env, acting greedily with ``agent.act``.
 
     Sub-env i is reset with ``seed + i``, so repeated evaluations are comparable.
     Actions for all sub-envs come from one batched ``agent.act`` per step; a finished
-    sub-env is no longer stepped.
+    sub-env is no longer stepped. An action outside the action space stops the
+    evaluation with one line naming ``who`` (the agent) and the action.
     """
-    return _rollout(agent.act, envs, [seed + i for i in range(envs.num_envs)])
+    return _rollout(agent.act, envs, [seed + i for i in range(envs.num_envs)], who)
 
 
-def evaluate_stacked(agent, envs: gym.vector.VectorEnv, seeds: list[int]) -> list[list[float]]:
+def evaluate_stacked(agent, envs: gym.vector.VectorEnv, seeds: list[int],
+                     who: str = "the agent") -> list[list[float]]:
     """:func:`evaluate` for every seed of a stacked agent at once, in one vector env.
 
     ``envs`` holds ``len(seeds) * E`` sub-envs; seed k's block of E is reset with
@@ -89,15 +93,35 @@ def evaluate_stacked(agent, envs: gym.vector.VectorEnv, seeds: list[int]) -> lis
     def act(obs):
         return agent.act(obs.reshape(len(seeds), per, *obs.shape[1:])).reshape(-1)
 
-    returns = _rollout(act, envs, [s + i for s in seeds for i in range(per)])
+    returns = _rollout(act, envs, [s + i for s in seeds for i in range(per)], who)
     return [returns[k * per:(k + 1) * per] for k in range(len(seeds))]
 
 
-def _rollout(act, envs: gym.vector.VectorEnv, reset_seeds: list[int]) -> list[float]:
+def checked_actions(actions, space: gym.Space, count: int, who: str) -> np.ndarray:
+    """``act``'s output for ``count`` observations as a numpy array, or one line naming
+    ``who`` and the first action outside a Discrete ``space`` (the env would assert)."""
+    actions = actions.cpu().numpy() if isinstance(actions, torch.Tensor) else np.asarray(actions)
+    if actions.shape != (count,):
+        raise AgentOutputError(
+            f"{who} returned actions of shape {actions.shape} for {count} observations; its "
+            "act must return one action per observation")
+    if isinstance(space, gym.spaces.Discrete):
+        low, high = int(space.start), int(space.start + space.n)
+        for a in actions.tolist():
+            if not (isinstance(a, int | float) and math.isfinite(a) and a == int(a)
+                    and low <= a < high):
+                raise AgentOutputError(
+                    f"{who} returned action {a!r}, outside the action space {space} "
+                    f"(actions {low} to {high - 1}); fix its act")
+    return actions
+
+
+def _rollout(act, envs: gym.vector.VectorEnv, reset_seeds: list[int],
+             who: str = "the agent") -> list[float]:
     """First-episode returns of every sub-env, one batched ``act`` per step for all."""
     subs = getattr(envs, "envs", None)
     if subs is None:
-        return _rollout_vector(act, envs, reset_seeds)
+        return _rollout_vector(act, envs, reset_seeds, who)
     # A sync vector env's own step also steps finished sub-envs and merges info dicts;
     # stepping only the live sub-envs directly is ~2x faster with the same episodes.
     obs = np.stack([env.reset(seed=s)[0] for env, s in zip(subs, reset_seeds, strict=True)])
@@ -105,8 +129,7 @@ def _rollout(act, envs: gym.vector.VectorEnv, reset_seeds: list[int]) -> list[fl
     live = list(range(len(subs)))
     with torch.inference_mode():
         while live:
-            actions = act(obs)
-            actions = actions.cpu().numpy() if isinstance(actions, torch.Tensor) else actions
+            actions = checked_actions(act(obs), envs.single_action_space, len(subs), who)
             still = []
             for i in live:
                 o, reward, term, trunc, _ = subs[i].step(int(actions[i]))
@@ -118,15 +141,15 @@ def _rollout(act, envs: gym.vector.VectorEnv, reset_seeds: list[int]) -> list[fl
     return returns.tolist()
 
 
-def _rollout_vector(act, envs: gym.vector.VectorEnv, reset_seeds: list[int]) -> list[float]:
+def _rollout_vector(act, envs: gym.vector.VectorEnv, reset_seeds: list[int], who: str
+                    ) -> list[float]:
     n = envs.num_envs
     obs, _ = envs.reset(seed=reset_seeds)
     returns = np.zeros(n, dtype=np.float64)
     done = np.zeros(n, dtype=bool)
     with torch.inference_mode():
         while not done.all():
-            actions = act(obs)
-            actions = actions.cpu().numpy() if isinstance(actions, torch.Tensor) else actions
+            actions = checked_actions(act(obs), envs.single_action_space, n, who)
             obs, reward, term, trunc, _ = envs.step(np.asarray(actions, dtype=np.int64))
             returns += np.where(done, 0.0, reward)
             done |= term | trunc

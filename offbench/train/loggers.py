@@ -25,6 +25,8 @@ run's config or checkpoint: a run may be resumed with other loggers.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import socket
 import time
@@ -132,9 +134,18 @@ class TensorBoardLogger:
         self._file = None
 
     def open(self, run_dir: Path, provenance: dict[str, Any], history: History) -> None:
+        folder = Path(run_dir) / TB_DIR
+        if folder.exists() and not folder.is_dir():
+            raise OffbenchError(
+                f"{folder} is a file, not a folder; move it away (--logger tensorboard "
+                "writes its event files there) or drop --logger tensorboard")
+        with _writing(folder):
+            self._open(folder, provenance, history)
+
+    def _open(self, folder: Path, provenance: dict[str, Any], history: History) -> None:
         from tensorboard.compat.proto import event_pb2
 
-        folder = make_dirs(Path(run_dir) / TB_DIR)
+        make_dirs(folder)
         old = [p for p in folder.iterdir() if "tfevents" in p.name]
         name = f"events.out.tfevents.{int(time.time()):010d}.{socket.gethostname()}.offbench"
         events = [event_pb2.Event(wall_time=time.time(), file_version="brain.Event:2"),
@@ -159,8 +170,9 @@ class TensorBoardLogger:
             self._file = None
 
     def _append(self, events: list) -> None:
-        self._file.write(b"".join(self._framed(e) for e in events))
-        self._file.flush()  # a live `tensorboard --logdir` sees each point at once
+        with _writing(Path(self._file.name)):
+            self._file.write(b"".join(self._framed(e) for e in events))
+            self._file.flush()  # a live `tensorboard --logdir` sees each point at once
 
     @staticmethod
     def _framed(event) -> bytes:
@@ -211,6 +223,20 @@ class TensorBoardLogger:
         value = summary_pb2.Summary.Value(tag=tag, metadata=meta, tensor=tensor)
         return event_pb2.Event(wall_time=time.time(), step=0,
                                summary=summary_pb2.Summary(value=[value]))
+
+
+@contextlib.contextmanager
+def _writing(where: Path):
+    """An event file that cannot be written (a full disk, a read-only folder) is one line
+    naming it; the JSONL already holds the record, so a --resume loses nothing."""
+    try:
+        yield
+    except OSError as exc:
+        fix = ("free some disk space" if exc.errno in (errno.ENOSPC, errno.EDQUOT)
+               else "check that path")
+        raise OffbenchError(
+            f"--logger tensorboard cannot write {where} ({exc.strerror or type(exc).__name__}"
+            f"); {fix} and continue with --resume, or drop --logger tensorboard") from None
 
 
 register_logger("tensorboard", TensorBoardLogger)

@@ -32,11 +32,14 @@ from offbench.envs.evaluate import (
     evaluate_stacked,
     make_eval_env,
 )
-from offbench.errors import OffbenchError
+from offbench.errors import DivergedError, OffbenchError
 from offbench.train import progress
 from offbench.train.precision import autocast, check_supported
 from offbench.train.protocol import RunProtocol
 from offbench.train.runs import RunGroup, provenance
+
+# Dataset observations the agent's Q-values are checked on at each evaluation.
+PROBE_ROWS = 64
 
 
 def check_trainable(dataset) -> None:
@@ -88,8 +91,8 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
                          f"{protocol.eval_every} updates)")
     check_trainable(dataset)
     env_id = env_id_of(dataset)
-    group = RunGroup(algo, configs, run_dirs, protocol, resume=resume, overwrite=overwrite,
-                     lock=lock, continuing=continuing, loggers=loggers)
+    group = RunGroup(algo, configs, run_dirs, protocol, dataset, resume=resume,
+                     overwrite=overwrite, lock=lock, continuing=continuing, loggers=loggers)
     with group, _own_display(report, quiet, group, stop) as report:
         if group.complete:
             return group.summaries()
@@ -188,6 +191,7 @@ def _optimise(stack, data: Transitions, generators: list, group: RunGroup, envs,
     precision, device = protocol.precision, group.configs[0].device
     sums: dict[str, Any] = {}
     tick, tick_u = time.perf_counter(), group.start
+    probe = data.obs[:PROBE_ROWS].unsqueeze(0).expand(len(seeds), -1, -1)
     for u in range(group.start + 1, (stop or n) + 1):
         with autocast(precision, device):
             metrics = agent.update(data.sample(batch_size, generators))
@@ -201,12 +205,34 @@ def _optimise(stack, data: Transitions, generators: list, group: RunGroup, envs,
         group.times["train"] += now - tick
         means = None
         if is_eval:
-            means = group.record_eval(u, evaluate_stacked(agent, envs, seeds),
-                                      dataset.normalize_score)
+            check_q_values(agent, probe, group, u)
+            returns = evaluate_stacked(agent, envs, seeds, who=f"agent {group.algo}")
+            means = group.record_eval(u, returns, dataset.normalize_score)
             group.times["eval"] += time.perf_counter() - now
             group.checkpoint(u, stack.seed_states(), generators)
         report({"updates": u - tick_u, "seeds": len(generators), "last_eval": means})
         tick, tick_u = time.perf_counter(), u
+
+
+def check_q_values(agent, probe: torch.Tensor, group: RunGroup, update: int) -> None:
+    """Stop the run (one line) when the agent's Q-values on a few dataset observations are
+    not finite. Once per evaluation, which reads the device anyway: no update waits on
+    it. The losses are checked where they are logged (:meth:`RunGroup.log`)."""
+    q_values = getattr(agent, "q_values", None)
+    if not callable(q_values):
+        return
+    device = probe.device
+    # A q_values that draws random numbers must not shift the run's own.
+    cuda = [device.index or 0] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda), torch.inference_mode():
+        q = torch.as_tensor(q_values(probe))
+    finite = torch.isfinite(q.reshape(probe.shape[0], -1)).all(-1).tolist()
+    if not all(finite):
+        seed = group.configs[finite.index(False)].seed
+        raise DivergedError(
+            f"agent {group.algo} returned non-finite Q-values at update {update} (seed "
+            f"{seed}); the run stops before this evaluation: fix the agent, or try a "
+            "smaller --set lr=...")
 
 
 def _records(sums: dict[str, Any], count: int, size: int) -> list[dict[str, float]]:

@@ -66,6 +66,16 @@ class RunProtocol:
                                               if k in fields})
 
 
+def spelled(name: str, value: Any) -> str:
+    """The flags that ask for ``name = value``: ``--eval-every 100``, ``--precision bf16``,
+    ``--set hidden=64,64`` (a protocol field's own flag, else an agent option)."""
+    text = ",".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
+    flag = _FLAGS.get(name) or _TEXT_FLAGS.get(name)
+    if flag is None or flag.startswith("--set "):
+        return f"--set {name}={text}"
+    return f"{flag} {text}"
+
+
 def check_seed_count(seeds) -> None:
     if len(seeds) > MAX_SEEDS:
         raise InvalidInputError(

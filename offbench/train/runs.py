@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import io
 import json
 import math
 import os
@@ -45,6 +46,7 @@ from offbench.errors import (
 )
 from offbench.fs import atomic_write, make_dirs, remove_stale_temps
 from offbench.train.loggers import TB_DIR, History
+from offbench.train.protocol import spelled
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -128,8 +130,13 @@ def _damaged(path: Path, what: str) -> DamagedDataError:
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` through the atomic writer: a kill never leaves a torn checkpoint."""
-    atomic_write(path, lambda f: torch.save(state, f))
+    """``torch.save`` through the atomic writer: a kill never leaves a torn checkpoint.
+
+    Serialized in memory first: torch's writer turns a full disk into a RuntimeError
+    ("unexpected pos"), while the plain write gives the OSError (ENOSPC) it is."""
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
@@ -194,9 +201,10 @@ def resume_point(run_dir: Path) -> tuple[int, bool] | None:
     return load_checkpoint(run_dir / CHECKPOINT)["update"], (run_dir / SUMMARY).exists()
 
 
-def standing(algo: str, config: Any, protocol: Any, run_dir: Path) -> tuple[str, int]:
+def standing(algo: str, config: Any, protocol: Any, dataset, run_dir: Path
+             ) -> tuple[str, int]:
     """Where a folder stands for a plain ``offbench eval`` (no --resume, no --overwrite):
-    ("empty", 0), ("complete", n) for a finished run with the same options, else refused
+    ("empty", 0), ("complete", n) for a finished run of the same run, else refused
     with the flag that continues or replaces it. Reads only."""
     if not any((run_dir / name).exists() for name in RUN_FILES):
         return "empty", 0
@@ -204,19 +212,98 @@ def standing(algo: str, config: Any, protocol: Any, run_dir: Path) -> tuple[str,
     if (run_dir / CHECKPOINT).exists():
         ckpt = load_checkpoint(run_dir / CHECKPOINT)
         update = ckpt["update"]
-        try:
-            RunGroup(algo, [config], [run_dir], protocol)._check_resumable(
-                ckpt, config, run_dir / CHECKPOINT)
-        except BadProtocolError:
+        differ = run_difference(run_dir, algo, config, protocol, dataset, ckpt)
+        if differ:
             raise OffbenchError(
-                f"{run_dir} already holds a run with other options; pass --overwrite to "
-                "replace it, or another --out") from None
+                f"{run_dir} already holds a run with other options ({_told(*differ)}); pass "
+                "--overwrite to replace it, or another --out")
         if update == protocol.num_updates and (run_dir / SUMMARY).exists():
             return "complete", update
     at = f"checkpoint at update {update}" if update is not None else "no checkpoint yet"
     raise OffbenchError(
         f"{run_dir} holds an unfinished run ({at}); pass --resume to continue it, "
         "--overwrite to start it again, or another --out")
+
+
+def run_difference(run_dir: Path, algo: str, config: Any, protocol: Any, dataset,
+                   ckpt: dict[str, Any] | None = None) -> tuple[str, Any, Any] | None:
+    """The first field in which a run folder holds another run than the one asked for:
+    (field, the run's value, the value asked for), or None when it is the same run.
+
+    Compared, in this order: the algorithm, the dataset id, the dataset's sha256 (the
+    file installed now against the one the run trained on), the run protocol (all but
+    num_updates, which a resume may extend) and the agent config, as ``config.json``
+    records them and then, given ``ckpt``, as the checkpoint does. A ``config.json`` that
+    is missing, unreadable or of the wrong shape is damage (raised), never trained past.
+    The one comparison behind ``--resume``, a plain rerun's standing and the sweep's
+    resumed cells (its workers resume through ``run_seeds``).
+    """
+    asked = _identity(algo, dataclasses.asdict(config), dataclasses.asdict(protocol),
+                      {"id": dataset.id, "sha256": dataset.sha256})
+    records = [_identity(*_recorded(run_dir / CONFIG))]
+    if ckpt is not None:
+        records.append(_identity(ckpt["algo"], ckpt["config"], ckpt.get("protocol") or {}))
+    for record in records:
+        for name, have in record.items():
+            if name in asked and have != asked[name]:
+                return name, have, asked[name]
+    return None
+
+
+def check_same_run(run_dir: Path, algo: str, config: Any, protocol: Any, dataset,
+                   ckpt: dict[str, Any] | None = None) -> None:
+    """Refuse to resume a folder holding another run (:func:`run_difference`), in one line
+    naming the field, both values and the fix."""
+    differ = run_difference(run_dir, algo, config, protocol, dataset, ckpt)
+    if differ is None:
+        return
+    name, have = differ[:2]
+    if name == "dataset sha256":
+        fix = "reinstall the data it trained on"
+    elif name in ("algo", "dataset"):
+        fix = f"resume with --{name} {have}"
+    else:
+        fix = f"resume with {spelled(name, have)}"
+    raise BadProtocolError(
+        f"cannot resume {run_dir}: {_told(*differ)}; {fix}, or start a new run with another "
+        "--out (or --overwrite to replace this one)")
+
+
+def _told(name: str, have: Any, want: Any) -> str:
+    if name == "dataset sha256":  # 16 hex digits tell two files apart; 64 fill the line
+        have, want = (v[:16] if isinstance(v, str) else v for v in (have, want))
+        return (f"the run's dataset has sha256 {have}..., the dataset installed under "
+                f"that id now {want}...")
+    return f"the run's {name} is {have!r}, this command asks for {want!r}"
+
+
+def _identity(algo: Any, config: dict, protocol: dict, dataset: dict | None = None
+              ) -> dict[str, Any]:
+    """What makes two runs the same run, flat and as JSON types (config.json holds lists
+    where the config holds tuples), in the order a difference is named."""
+    out = {"algo": algo}
+    if dataset is not None:
+        out.update({"dataset": dataset["id"], "dataset sha256": dataset["sha256"]})
+    out.update({k: v for k, v in protocol.items() if k in _PROTOCOL_KEYS and k != "num_updates"})
+    out.update({k: v for k, v in sorted(config.items()) if k not in _PROTOCOL_KEYS})
+    return json.loads(json.dumps(out, default=str))
+
+
+def _recorded(path: Path) -> tuple[Any, dict, dict, dict]:
+    """(algo, config, protocol, dataset) of a run's ``config.json``, or the damage named."""
+    if not path.is_file():
+        raise _damaged(path, "missing")
+    record = read_json(path)
+    kinds = {"algo": str, "config": dict, "protocol": dict, "dataset": dict}
+    bad = [k for k, t in kinds.items()
+           if not isinstance(record.get(k) if isinstance(record, dict) else None, t)]
+    if not bad:
+        dataset = record["dataset"]
+        bad = [f"dataset.{k}" for k, t in (("id", str), ("sha256", str | None))
+               if k not in dataset or not isinstance(dataset[k], t)]
+    if bad:
+        raise _damaged(path, f"missing or wrong '{bad[0]}'")
+    return record["algo"], record["config"], record["protocol"], record["dataset"]
 
 
 def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
@@ -266,9 +353,10 @@ class RunGroup:
     """
 
     def __init__(self, algo: str, configs: list[Any], run_dirs: list[str | Path], protocol,
-                 *, resume: bool = False, overwrite: bool = False, lock: bool = True,
+                 dataset, *, resume: bool = False, overwrite: bool = False, lock: bool = True,
                  continuing: bool = False, loggers: tuple[type, ...] = ()) -> None:
         self.algo, self.configs, self.protocol = algo, configs, protocol
+        self.dataset = dataset  # a resumed run must have trained on this very file
         # Logger classes besides the JSONL (offbench.train.loggers); opened at the first
         # record, so they see the folders after the resume/overwrite rules.
         self.loggers = loggers
@@ -352,8 +440,8 @@ class RunGroup:
             raise BadProtocolError(
                 f"the runs in {self.dirs[0].parent} stand at different checkpoints; resume "
                 "them through `offbench eval --resume`, which groups them by checkpoint")
-        for ckpt, cfg, path in zip(ckpts, self.configs, paths, strict=True):
-            self._check_resumable(ckpt, cfg, path)
+        for ckpt, cfg, run_dir in zip(ckpts, self.configs, self.dirs, strict=True):
+            check_same_run(run_dir, self.algo, cfg, self.protocol, self.dataset, ckpt)
         update = ckpts[0]["update"]
         if update > self.protocol.num_updates:
             raise BadProtocolError(
@@ -375,22 +463,6 @@ class RunGroup:
         if self.continuing:
             self.resumed_from = first.get("resumed_from")
             self._session = (self._session[0], float(first.get("session_s", 0.0)))
-
-    def _check_resumable(self, ckpt: dict, config: Any, path: Path) -> None:
-        if ckpt["algo"] != self.algo:
-            raise BadProtocolError(
-                f"checkpoint {path} was written by algorithm '{ckpt['algo']}', not "
-                f"'{self.algo}'; resume with --algo {ckpt['algo']} or pick another --out")
-        now = dataclasses.asdict(config)
-        changed = sorted(k for k, v in ckpt["config"].items()
-                         if k not in _PROTOCOL_KEYS and now.get(k) != v)
-        saved = ckpt.get("protocol") or {}
-        mine = dataclasses.asdict(self.protocol)
-        changed += sorted(k for k, v in saved.items() if k != "num_updates" and mine.get(k) != v)
-        if changed:
-            raise BadProtocolError(
-                f"cannot resume {path.parent}: options {', '.join(changed)} differ from the "
-                "checkpoint's; resume with the same options or pick another --out")
 
     def begin(self, provenances: list[dict[str, Any]]) -> None:
         """A fresh start: clear the folders and write each seed's ``config.json``."""

@@ -355,13 +355,13 @@ def _standings(job: _Job, seeds: list[int], resume: bool, overwrite: bool
     for seed in seeds:
         config, path = dataclasses.replace(job.config, seed=seed), job.path(seed)
         if resume or overwrite:
-            with RunGroup(job.algo, [config], [path], job.protocol, resume=resume,
+            with RunGroup(job.algo, [config], [path], job.protocol, job.dataset, resume=resume,
                           overwrite=overwrite, lock=False) as group:
                 if group.complete:
                     done[seed] = {**group.summaries()[0], "run_dir": str(path)}
                 else:
                     starts[seed] = group.start
-        elif runs.standing(job.algo, config, job.protocol, path)[0] == "complete":
+        elif runs.standing(job.algo, config, job.protocol, job.dataset, path)[0] == "complete":
             done[seed] = {**runs.read_json(path / runs.SUMMARY), "run_dir": str(path),
                           "already_complete": True}
         else:
