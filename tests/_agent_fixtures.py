@@ -156,3 +156,18 @@ class ToyAgent:
     def load_state_dict(self, state: dict) -> None:
         self.q.load_state_dict(state["q"])
         self.opt.load_state_dict(state["opt"])
+
+
+class NanQAgent(ToyAgent):
+    """Trains like ToyAgent (its loss stays finite), but its Q-values are NaN."""
+
+    @torch.no_grad()
+    def q_values(self, obs) -> torch.Tensor:
+        return super().q_values(obs) * float("nan")
+
+
+class WildActionAgent(ToyAgent):
+    """Acts with the action one past the last: outside every Discrete action space."""
+
+    def act(self, obs) -> torch.Tensor:
+        return torch.full((len(obs),), self.q.out_features, dtype=torch.int64)
