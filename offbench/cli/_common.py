@@ -25,6 +25,16 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def exit_if_excluded(excluded: list, where: str) -> None:
+    """After a report was written: exit 1, with one line on stderr, when runs were left
+    out of it (a script must notice; the list itself is ``where``)."""
+    if excluded:
+        err_console.print(Text(f"{len(excluded)} run(s) excluded (damaged or unfinished), "
+                               f"listed {where}; the other runs are reported",
+                               style="yellow"), soft_wrap=True)
+        raise typer.Exit(1)
+
+
 def fitted_table(title: Text | str, names: tuple[str, ...], rows: list[tuple], *,
                  whole: tuple[str, ...], drop: tuple[str, ...] = (),
                  right: tuple[str, ...] = ()) -> Table:

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from offbench.cli import app
-from offbench.cli._common import console, print_json
+from offbench.cli._common import console, exit_if_excluded, print_json
 from offbench.report import GRID_DATASET
 from offbench.train import DEFAULT_RUNS
 
@@ -97,6 +97,7 @@ def build_cmd(
         result["site"] = build_site(runs, result["out"], window=window, reps=reps)
     if json_out:
         print_json(result)
+        exit_if_excluded(result["excluded"], 'in the JSON\'s "excluded"')
         return
     console.print(f"built {len(result['datasets'])} leaderboard(s) from {result['included']} "
                   f"run(s) into {result['out']}/ ({len(result['written'])} files)",
@@ -111,6 +112,7 @@ def build_cmd(
                       highlight=False)
     for e in result["excluded"]:
         console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+    exit_if_excluded(result["excluded"], f"above and in {result['out']}/README.md")
 
 
 @leaderboard_app.command("serve")
@@ -182,13 +184,16 @@ def compare_cmd(
                       _overrides(set_, steps, eval_every, eval_episodes), quiet=json_out,
                       allow_mixed=allow_mixed)
     doc = compare(runs, names, dataset, allow_mixed=allow_mixed)
+    excluded = [e for d in doc["datasets"] for e in d["excluded"]]
     if json_out:
         print_json(doc)
+        exit_if_excluded(excluded, 'in the JSON\'s "excluded" per dataset')
         return
     if markdown:
         typer.echo(render_markdown(doc), nl=False)
-        return
-    _print_compare(doc)
+    else:
+        _print_compare(doc)
+    exit_if_excluded(excluded, "above")
 
 
 def _print_compare(doc: dict) -> None:
@@ -275,13 +280,17 @@ def qerror_cmd(
                      overrides=_overrides(set_, steps, eval_every, eval_episodes),
                      figure=not no_figure, maps=not no_maps, train=not no_train,
                      quiet=json_out, allow_mixed=allow_mixed)
+    base = qerror_basename(doc["dataset"]["id"])
     if json_out:
         print_json(doc)
+        exit_if_excluded(doc["excluded"], 'in the JSON\'s "excluded"')
         return
     _print_qerror(doc)
-    base = qerror_basename(doc["dataset"]["id"])
     console.print(f"written to {doc['out']}/{base}.md, .csv, .json" + ("" if no_figure else ", .png")
                   + ("" if no_maps else " and the coverage and policy maps"), highlight=False)
+    for e in doc["excluded"]:
+        console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+    exit_if_excluded(doc["excluded"], f"above and in {doc['out']}/{base}.md")
 
 
 QERROR_COLUMNS = ("total", "total_in", "total_out", "over", "bc_total", "bc_total_in",

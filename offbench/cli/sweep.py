@@ -8,7 +8,14 @@ import typer
 from rich.text import Text
 
 from offbench.cli import app
-from offbench.cli._common import console, err_console, fail, fitted_table, print_json
+from offbench.cli._common import (
+    console,
+    err_console,
+    exit_if_excluded,
+    fail,
+    fitted_table,
+    print_json,
+)
 
 _BACKENDS = ("local", "ray")
 
@@ -91,6 +98,10 @@ def sweep_cmd(
         print_json(result)
     else:
         _summary(result)
+    if "tables" in result:
+        exit_if_excluded(result["tables"]["excluded"],
+                         f"in {result['tables']['out']}/README.md"
+                         + (" and the JSON's tables.excluded" if json_out else " and above"))
     if failed:
         first = next(c for c in result["cells"] if c["status"] == "failed")
         fail(f"{failed} cell(s) failed after {first['attempts']} attempts, e.g. "
@@ -129,7 +140,7 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
 
     if proto.committed:
         mark_committed(proto.tables)
-    qerror, kept = [], []
+    qerror, kept, q_excluded = [], [], []
     for did in proto.datasets:
         group = proto.group_of(did)
         q_algos = [a for a in proto.algos if spec(a).has_q_values]
@@ -143,15 +154,17 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
         if not _have_checkpoints(proto, q_algos, did):
             kept.append(did)  # committed runs keep no checkpoint: their table stays as it is
             continue
-        run_qerror(q_algos, list(proto.seeds), dataset_id=did, runs_dir=proto.runs,
-                   out=proto.tables, overrides=settings, train=False, quiet=True)
+        doc = run_qerror(q_algos, list(proto.seeds), dataset_id=did, runs_dir=proto.runs,
+                         out=proto.tables, overrides=settings, train=False, quiet=True)
+        q_excluded += doc["excluded"]
         qerror.append(did)
     built = build_leaderboards(proto.runs, proto.tables, window=proto.window,
                                datasets=list(proto.datasets) if only_named else None)
     site = build_site(proto.runs, built["out"], window=proto.window)  # as leaderboard build
     return {"out": str(proto.tables), "qerror": qerror, "qerror_kept": kept,
             "leaderboards": built["datasets"], "written": len(built["written"]),
-            "site": site["index"]}
+            "site": site["index"], "excluded": built["excluded"] + [
+                e for e in q_excluded if e["path"] not in {b["path"] for b in built["excluded"]}]}
 
 
 def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:
@@ -204,3 +217,5 @@ def _summary(result: dict[str, Any]) -> None:
         if tables["qerror_kept"]:
             console.print(Text(f"Q-error tables kept as they were (runs without checkpoints): "
                                f"{', '.join(tables['qerror_kept'])}"))
+        for e in tables["excluded"]:
+            console.print(Text(f"excluded {e['path']}: {e['reason']}"))

@@ -98,6 +98,9 @@ def check_writable(out: Path) -> Path:
     except (FileExistsError, NotADirectoryError):
         raise InvalidInputError(f"--out {out} is not a folder; pass a folder for the tables"
                                 ) from None
+    except FileNotFoundError:  # a pseudo file system (/proc, /sys) makes no folders
+        raise InvalidInputError(f"--out {out} cannot be created (no such folder can exist "
+                                "there); pass a folder on a normal disk") from None
     probe = out / temp_name("probe")
     probe.open("xb").close()
     probe.unlink()
@@ -403,8 +406,10 @@ def _protocol_line(d: dict[str, Any]) -> str:
 
 
 def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
-                  extra: list[str] | None = None) -> str:
-    """The summary across datasets: IQM [95% CI] per algorithm and dataset, plus aggregate."""
+                  extra: list[str] | None = None,
+                  unplaced: list[dict[str, Any]] | None = None) -> str:
+    """The summary across datasets: IQM [95% CI] per algorithm and dataset, plus aggregate
+    (``unplaced``: excluded runs in folders that name no dataset, listed with the rest)."""
     docs = sorted(docs, key=lambda d: d["dataset"]["dataset_id"])
     agg = aggregate(docs, reps, seed)
     normalized = [d for d in docs if d["score"] == "normalized"]
@@ -450,7 +455,7 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
     lines += ["", *level_section(docs, algos, reps, seed)]
     lines += ["Protocol per dataset:", "", *map(_protocol_line, docs), ""]
     lines += list(extra or [])
-    excluded = [e for d in docs for e in d["excluded"]]
+    excluded = [e for d in docs for e in d["excluded"]] + list(unplaced or [])
     lines += excluded_section(excluded)
     return "\n".join(lines) + "\n"
 
@@ -545,11 +550,13 @@ def build_leaderboards(
         if tables:
             extra = ["Grid-world Q error against the exact references (the paper's Table 1): "
                      + ", ".join(f"[{t}]({t})" for t in tables), ""]
-        atomic_write(out / README, render_readme(read_docs(out), reps, seed, extra))
+        unplaced = [e.as_dict() for e in index.excluded if e.dataset_id is None]
+        atomic_write(out / README, render_readme(read_docs(out), reps, seed, extra, unplaced))
         written.append(README)
     return {
         "runs": str(runs), "out": str(out), "written": written,
         "included": len(index.runs),
-        "excluded": [e.as_dict() for e in index.excluded if e.dataset_id in todo],
+        "excluded": [e.as_dict() for e in index.excluded if e.dataset_id in todo
+                     or (e.dataset_id is None and datasets is None)],
         "datasets": todo, "mixed_protocols": mixed,
     }

@@ -29,13 +29,22 @@ from typing import Any
 import numpy as np
 
 from offbench.agents import builtin_names, spec
-from offbench.errors import InvalidInputError
+from offbench.errors import DamagedDataError, InvalidInputError
 from offbench.fs import atomic_write
 from offbench.report import GRID_DATASET, stats
 from offbench.report.folders import MARKER, check_can_train, committed_root, tables_folder
-from offbench.report.leaderboard import QERROR_SUFFIX, check_writable, dump_json, locked, slug
+from offbench.report.leaderboard import (
+    QERROR_SUFFIX,
+    check_writable,
+    dump_json,
+    excluded_section,
+    locked,
+    slug,
+)
 from offbench.report.protocols import existing_runs, planned_protocol
+from offbench.report.runs_index import Excluded, scan_runs
 from offbench.train import DEFAULT_RUNS
+from offbench.train.runs import run_path
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
@@ -278,9 +287,22 @@ def plan_runs(algos: list[str], dataset, seeds: list[int], runs_dir: Path,
     return protocol
 
 
+def damaged_runs(runs_dir: Path, dataset, algos: list[str], seeds: list[int]
+                 ) -> list[Excluded]:
+    """The runs of ``algos`` x ``seeds`` that say they are complete but whose files the
+    strict reader refuses: listed, never trained over nor scored."""
+    if not runs_dir.is_dir():
+        return []
+    wanted = {run_path("", dataset.id, a, s).as_posix() for a in algos for s in seeds}
+    index = scan_runs(runs_dir, expected_sha={dataset.id: dataset.sha256})
+    return [e for e in index.excluded if e.damaged and e.path in wanted]
+
+
 def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path, options: dict[str, Any],
                train: bool, quiet: bool, refs_at, protocol=None, allow_mixed: bool = False
-               ) -> tuple[list[dict[str, Any]], list[Path]]:
+               ) -> tuple[list[dict[str, Any]], list[Path], list[Excluded]]:
+    """(Q errors, run folders) of the seeds scored, and the runs whose checkpoint is
+    damaged (left out, as a damaged run file is)."""
     from offbench.train import ensure_runs
 
     if train:
@@ -288,7 +310,39 @@ def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path, options: di
                             need_checkpoint=True, protocol=protocol, allow_mixed=allow_mixed)
     else:
         paths = _existing_runs(algo, dataset, seeds, runs_dir)
-    return [run_errors(p, dataset, refs_at) for p in paths], paths
+    results, kept, excluded = [], [], []
+    for seed, path in zip(seeds, paths, strict=True):
+        try:
+            results.append(run_errors(path, dataset, refs_at))
+        except DamagedDataError as exc:
+            excluded.append(Excluded(path.relative_to(runs_dir).as_posix(), dataset.id, algo,
+                                     seed, str(exc), damaged=True))
+            continue
+        kept.append(path)
+    return results, kept, excluded
+
+
+def _score_all(algos: list[str], dataset, seeds: list[int], runs_dir: Path,
+               excluded: list[Excluded], score) -> tuple[list, dict, dict, set]:
+    """(rows, mean Q - Q* per algorithm, greedy policies, gammas) over the seeds whose runs
+    are not damaged; ``score(algo, seeds)`` is :func:`score_algo`, and the runs it finds
+    damaged are added to ``excluded``."""
+    rows, diffs, policies, gammas = [], {}, {}, set()
+    for algo in algos:
+        bad = {e.path for e in excluded}
+        mine = [s for s in seeds if run_path("", dataset.id, algo, s).as_posix() not in bad]
+        results, paths, damaged = score(algo, mine)
+        excluded += damaged
+        if not results:
+            continue
+        mine = [s for s in mine if s not in {e.seed for e in damaged}]
+        diffs[algo] = np.mean([r["diff"] for r in results], axis=0)
+        gammas |= {r["gamma"] for r in results}
+        rows.append(algo_row(algo, mine, paths, results, runs_dir))
+        policies[algo] = {"actions": results[0]["actions"], "rollout": results[0]["rollout"],
+                          "note": f" (seed {mine[0]}; {rows[-1]['reaches_goal']}/"
+                                  f"{len(mine)} seeds reach the goal)"}
+    return rows, diffs, policies, gammas
 
 
 def run_qerror(
@@ -330,19 +384,20 @@ def run_qerror(
         return cache[gamma]
 
     refs = refs_at(0.99)  # fails early on a non-grid dataset
+    excluded = damaged_runs(runs_dir, dataset, algos, seeds)
     protocol = plan_runs(algos, dataset, seeds, runs_dir, dict(overrides or {}), train,
                          allow_mixed)
-    rows, diffs, policies, gammas = [], {}, {}, set()
-    for algo in algos:
-        results, paths = score_algo(algo, dataset, seeds, runs_dir, per_algo[algo], train,
-                                    quiet, refs_at, protocol, allow_mixed)
-        diffs[algo] = np.mean([r["diff"] for r in results], axis=0)
-        gammas |= {r["gamma"] for r in results}
-        rows.append(algo_row(algo, seeds, paths, results, runs_dir))
-        policies[algo] = {"actions": results[0]["actions"], "rollout": results[0]["rollout"],
-                          "note": f" (seed {seeds[0]}; {rows[-1]['reaches_goal']}/"
-                                  f"{len(seeds)} seeds reach the goal)"}
+    rows, diffs, policies, gammas = _score_all(
+        algos, dataset, seeds, runs_dir, excluded,
+        lambda algo, mine: score_algo(algo, dataset, mine, runs_dir, per_algo[algo], train,
+                                      quiet, refs_at, protocol, allow_mixed))
+    if not rows:
+        raise DamagedDataError(
+            f"every run qerror would score is damaged, e.g. {excluded[0].path}: "
+            f"{excluded[0].reason}; delete those folders to train them again")
     doc = table_doc(dataset, refs, rows, gammas)
+    if excluded:  # said in the files only when there is something to say
+        doc["excluded"] = [e.as_dict() for e in sorted(excluded, key=lambda e: e.path)]
     base = qerror_basename(dataset.id)
     files = {f"{base}.json": dump_json(doc), f"{base}.csv": render_csv(doc),
              f"{base}.md": render_markdown(doc, figure, maps)}
@@ -353,7 +408,8 @@ def run_qerror(
     with locked(out):
         for name, data in files.items():
             atomic_write(out / name, data)
-    return {**doc, "out": str(out)}  # where it went; not in the files, which stay portable
+    # where it went is not in the files, which stay portable
+    return {"excluded": [], **doc, "out": str(out)}
 
 
 def map_files(dataset_id: str, refs: dict[str, Any], policies: dict[str, Any]
@@ -446,6 +502,8 @@ def render_markdown(doc: dict[str, Any], figure: bool = True, maps: bool = True)
     if maps:
         lines += [f"![coverage]({slug(did)}{COVERAGE_SUFFIX}) "
                   f"![greedy policies]({slug(did)}{POLICY_SUFFIX})", ""]
+    if doc.get("excluded"):
+        lines += [*excluded_section(doc["excluded"]), ""]
     return "\n".join(lines)
 
 

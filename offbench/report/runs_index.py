@@ -8,13 +8,14 @@ listed with the reason, never averaged in.
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError, OffbenchError
+from offbench.train import run_schema
 from offbench.train import runs as runfiles
 
 # Folder names come from ``run_path`` alone (the one naming rule), asked with placeholders.
@@ -36,13 +37,6 @@ def dataset_id_from_folder(folder: str) -> str:
     do not say (inverts ``run_path``'s '/' -> '__', exact unless an id holds '__')."""
     sep = dataset_folder(_SOME_ID).removeprefix("ns").removesuffix("name-v0")
     return folder.replace(sep, "/")
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
 
 
 @dataclass
@@ -101,8 +95,8 @@ class Run:
 
     @property
     def protocol(self) -> dict[str, Any]:
-        cfg = self.config.get("config", {})
-        proto = dict(self.config.get("protocol", {}))
+        cfg = self.config.get("config") or {}
+        proto = dict(self.config.get("protocol") or {})
         for key in ("num_updates", "eval_every", "eval_episodes"):
             proto.setdefault(key, cfg.get(key, self.config.get(key)))
         proto["num_updates"] = self.num_updates
@@ -119,6 +113,8 @@ class Excluded:
     algo: str | None
     seed: int | None
     reason: str
+    # the run says it is complete but a file is damaged (not merely unfinished)
+    damaged: bool = field(default=False, compare=False)
 
     def as_dict(self) -> dict[str, Any]:
         return {"path": self.path, "dataset_id": self.dataset_id, "algo": self.algo,
@@ -173,19 +169,6 @@ def _sha_of(config: dict, summary: dict | None) -> str | None:
     ds = config.get("dataset") if isinstance(config.get("dataset"), dict) else {}
     return (ds.get("sha256") or config.get("dataset_sha256")
             or (summary or {}).get("dataset_sha256"))
-
-
-def _dataset_id_of(config: dict, summary: dict | None, folder: str) -> str:
-    ds = config.get("dataset") if isinstance(config.get("dataset"), dict) else {}
-    return (ds.get("id") or config.get("dataset_id") or (summary or {}).get("dataset_id")
-            or dataset_id_from_folder(folder))
-
-
-def _seed_of(config: dict, folder: str) -> int | None:
-    seed = config.get("config", {}).get("seed", config.get("seed"))
-    if seed is None and folder.startswith("seed") and folder[4:].isdigit():
-        seed = int(folder[4:])
-    return None if seed is None else int(seed)
 
 
 def _catalog_file_sha(entry: dict) -> str | None:
@@ -246,26 +229,34 @@ def _run_dirs(root: Path) -> list[Path]:
 
 def _read_run(root: Path, d: Path) -> Run | Excluded:
     """One run folder as a complete candidate run, or why it is left out."""
-    rel = d.relative_to(root).as_posix()
-    config = _read_json(d / runfiles.CONFIG)
-    if not isinstance(config, dict):
-        return Excluded(rel, dataset_id_from_folder(d.parts[-3]), d.parts[-2],
-                        _seed_of({}, d.name), "no readable config.json")
-    summary = _read_json(d / runfiles.SUMMARY)
-    did = _dataset_id_of(config, summary, d.parts[-3])
-    algo = str(config.get("algo") or d.parts[-2])
-    seed = _seed_of(config, d.name)
-    evals = [e for e in runfiles.read_jsonl(d / runfiles.EVALS) if "mean_return" in e]
-    reason = None
-    if not isinstance(summary, dict):
-        reason = "incomplete: no summary.json (still running, interrupted or failed)"
-    elif summary.get("status") != "complete":
-        reason = f"incomplete: summary status is {summary.get('status')!r}"
-    elif not evals:
-        reason = "incomplete: no evaluations in evals.jsonl"
-    if reason:
-        return Excluded(rel, did, algo, seed, reason)
-    return Run(d, did, algo, -1 if seed is None else seed, config, summary, evals)
+    files = run_schema.folder_files(d)
+    return run_from_files(d, d.relative_to(root).as_posix(), files)
+
+
+def run_from_files(d: Path, rel: str, files: dict[str, bytes | None]) -> Run | Excluded:
+    """The checked run (:mod:`offbench.train.run_schema`) whose files' bytes are ``files``
+    (None: missing), found at ``d`` (``rel`` under the runs folder), or why it is left out
+    (named by its files' ids where they were readable, else by its folders')."""
+    folders = tuple(d.parts[-3:])
+    try:
+        ids, config, summary, evals = run_schema.check_run(files, folders)
+    except run_schema.RunFileError as exc:
+        did, algo, seed = _folder_ids(folders) if exc.ids is None else (
+            exc.ids.dataset_id, exc.ids.algo, exc.ids.seed)
+        return Excluded(rel, did, algo, seed, exc.reason, damaged=not exc.incomplete)
+    return Run(d, ids.dataset_id, ids.algo, ids.seed, config, summary, evals)
+
+
+def _folder_ids(folders: tuple[str, ...]) -> tuple[str | None, str, int | None]:
+    """What the folder names alone say of a run whose files do not (a folder that is no
+    safe dataset id names none, so no table is made for it)."""
+    did = dataset_id_from_folder(folders[0])
+    try:
+        parse_id(did)
+    except InvalidInputError:
+        did = None
+    name = folders[2]
+    return did, folders[1], int(name[4:]) if name.startswith("seed") and name[4:].isdigit() else None
 
 
 def _reference(did: str, group: list[Run], expected_sha: dict[str, str] | None,

@@ -283,6 +283,7 @@ def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFile
     """
     from offbench.train.ensure import COMPARED, recorded_protocol
     from offbench.train.protocol import RunProtocol
+    from offbench.train.run_schema import damage
     from offbench.train.runs import CHECKPOINT, CONFIG, EVALS, METRICS, SUMMARY
 
     protocol = RunProtocol.split(cell.settings)[0]
@@ -290,6 +291,8 @@ def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFile
     for seed in cell.seeds:
         run_dir = cell.path(runs, seed)
         if (run_dir / SUMMARY).exists():
+            if damage(run_dir) is not None:
+                continue  # kept as it is, never trained over: the tables list it as excluded
             have = recorded_protocol(run_dir)
             differ = [k for k in COMPARED if have[k] is not None
                       and have[k] != getattr(protocol, k)]
