@@ -78,13 +78,15 @@ def test_unknown_algorithms_are_one_clear_error(runs):
 def test_cli_table_json_and_markdown(runs):
     res = runner.invoke(app, ["compare", "--algos", "dql,diql", "--runs", str(runs),
                               "--dataset", DS])
-    assert res.exit_code == 0, res.output
+    # two runs of the board are left out (unfinished, other data): listed, and exit 1
+    assert res.exit_code == 1, res.output
     assert "P(A > B)" in res.output and "0.24" in res.output and "excluded" in res.output
+    assert "2 run(s) excluded" in res.stderr
     res = runner.invoke(app, ["compare", "--algos", "dql,diql", "--runs", str(runs), "--json"])
-    assert res.exit_code == 0 and json.loads(res.output)["algos"] == ["dql", "diql"]
+    assert res.exit_code == 1 and json.loads(res.stdout)["algos"] == ["dql", "diql"]
     res = runner.invoke(app, ["compare", "--algos", "dql,diql", "--runs", str(runs),
                               "--markdown"])
-    assert res.exit_code == 0 and res.output.startswith("## `")
+    assert res.exit_code == 1 and res.stdout.startswith("## `")
     res = runner.invoke(app, ["compare", "--algos", "nope,zilch", "--runs", str(runs)])
     assert res.exit_code == 2 and "no complete runs" in res.output
 

@@ -171,12 +171,14 @@ def test_cli_build_and_errors(board, tmp_path):
     runs, out, _ = board
     res = runner.invoke(app, ["leaderboard", "build", "--runs", str(runs), "--out", str(out),
                               "--no-curves"])
-    assert res.exit_code == 0, res.output
+    # the board holds an unfinished run and one on other data: listed, and exit 1
+    assert res.exit_code == 1, res.output
     assert "excluded" in res.output and "dql/seed5" in res.output
+    assert "2 run(s) excluded" in res.stderr and "README.md" in res.stderr
     assert (out / "README.md").exists()
     res = runner.invoke(app, ["leaderboard", "build", "--runs", str(runs), "--out", str(out),
                               "--no-curves", "--json"])
-    assert res.exit_code == 0 and json.loads(res.output)["included"] == 12
+    assert res.exit_code == 1 and json.loads(res.stdout)["included"] == 12
     res = runner.invoke(app, ["leaderboard", "build", "--runs", str(tmp_path / "nope")])
     assert res.exit_code == 2 and "no runs folder" in res.output
     res = runner.invoke(app, ["leaderboard", "build", "--runs", str(runs), "--window", "0"])

@@ -29,8 +29,8 @@ def exit_if_excluded(excluded: list, where: str) -> None:
     """After a report was written: exit 1, with one line on stderr, when runs were left
     out of it (a script must notice; the list itself is ``where``)."""
     if excluded:
-        err_console.print(Text(f"{len(excluded)} run(s) excluded (damaged or unfinished), "
-                               f"listed {where}; the other runs are reported",
+        err_console.print(Text(f"{len(excluded)} run(s) excluded, "
+                               f"listed with folder and reason {where}; the other runs are reported",
                                style="yellow"), soft_wrap=True)
         raise typer.Exit(1)
 
