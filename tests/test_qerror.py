@@ -15,7 +15,7 @@ from offbench.envs import GridWorldEnv
 from offbench.errors import OffbenchError
 from offbench.report import qerror
 from offbench.report.qerror import in_dataset_mask, q_errors, qerror_basename, run_qerror
-from tests._report_fixtures import GRID_DS, write_grid_dataset
+from tests._report_fixtures import GRID_DS, make_run, write_grid_dataset
 
 runner = CliRunner()
 TINY = {"num_updates": 60, "eval_every": 60, "eval_episodes": 1, "hidden": (16, 16),
@@ -159,8 +159,6 @@ def test_qerror_v2_on_a_hand_built_q_table_gives_hand_computed_numbers(tmp_path,
     from offbench.collect.recorder import EpisodeRecorder
     from offbench.data import store
     from offbench.envs import GRIDWORLD_ID
-    from offbench.train.runs import SUMMARY, run_path
-
     env = GridWorldEnv(**CORRIDOR)
     rec = EpisodeRecorder()
     for s, a, s2 in [(0, 3, 1), (1, 2, 0)]:  # the support: (0, right) and (1, left)
@@ -171,9 +169,7 @@ def test_qerror_v2_on_a_hand_built_q_table_gives_hand_computed_numbers(tmp_path,
     store.write_dataset(did, rec.arrays(), observation_space=env.observation_space,
                         action_space=env.action_space,
                         metadata={"env_id": GRIDWORLD_ID, "env_spec": spec})
-    run = run_path(tmp_path / "r", did, "dql", 0)
-    run.mkdir(parents=True)
-    (run / SUMMARY).write_text("{}")
+    make_run(tmp_path / "r", "dql", 0, [-1.0], dataset_id=did)  # files the reader accepts
     monkeypatch.setattr(qerror, "agent_from_run",
                         lambda *a: (HandAgent(), {"config": {"gamma": 0.5}, "update": 7}))
     doc = run_qerror(["dql"], [0], dataset_id=did, runs_dir=tmp_path / "r", out=tmp_path / "o",

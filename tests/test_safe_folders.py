@@ -68,7 +68,8 @@ def test_naming_the_committed_folder_rewrites_it_and_keeps_the_marker(clone):
     cwd, before = clone
     proc = _cli(cwd, "leaderboard", "build", "--runs", "leaderboards/runs", "--out",
                 "leaderboards", "--no-curves", "--no-site")
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 1, proc.stderr  # the board's unfinished run is listed: exit 1
+    assert "run(s) excluded" in proc.stderr
     after = _snapshot(cwd / "leaderboards")
     assert after["README.md"] != before["README.md"] and after[MARKER] == before[MARKER]
     assert f"{slug(DS)}.md" in after
