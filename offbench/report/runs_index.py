@@ -255,8 +255,7 @@ def _folder_ids(folders: tuple[str, ...]) -> tuple[str | None, str, int | None]:
         parse_id(did)
     except InvalidInputError:
         did = None
-    name = folders[2]
-    return did, folders[1], int(name[4:]) if name.startswith("seed") and name[4:].isdigit() else None
+    return did, folders[1], run_schema.folder_seed(folders[2])
 
 
 def _reference(did: str, group: list[Run], expected_sha: dict[str, str] | None,

@@ -97,13 +97,15 @@ def ensure_runs(algo: str, dataset, seeds: list[int], runs_dir: str | Path,
     with ``protocol`` a complete run of another protocol is one too (never silently
     reused), unless ``allow_mixed``.
     """
+    from offbench.train.run_schema import damage
     from offbench.train.runs import run_path
     from offbench.train.seeds import run_seeds
 
     paths = {s: run_path(runs_dir, dataset.id, algo, s) for s in seeds}
     todo = missing_seeds(algo, dataset.id, seeds, runs_dir)
     for seed, p in paths.items():
-        if seed not in todo:
+        # a damaged complete run is left as it is: the report reading it lists it excluded
+        if seed not in todo and damage(p) is None:
             _check_reusable(p, dataset, None if allow_mixed else protocol, need_checkpoint)
     if todo:
         run_seeds(algo, dataset.id, todo, runs_dir, overrides, protocol=protocol, resume=True,

@@ -201,12 +201,17 @@ def _dataset_id(config: dict, summary: dict | None) -> str | None:
     return ds.get("id") or config.get("dataset_id") or (summary or {}).get("dataset_id")
 
 
+def folder_seed(name: str) -> int | None:
+    """The seed a ``seed<k>`` folder name says, else None."""
+    return int(name[4:]) if name.startswith("seed") and name[4:].isdigit() else None
+
+
 def run_ids(config: dict[str, Any], summary: Any, folders: tuple[str, str, str]) -> RunIds:
     """The run's ids from its files (a safe dataset id and algorithm name, an integer
     seed), which must be the ``<dataset>/<algo>/seed<k>`` folders it lies in."""
     seed = (config.get("config") or {}).get("seed", config.get("seed"))
-    if seed is None and folders[2].startswith("seed") and folders[2][4:].isdigit():
-        seed = int(folders[2][4:])  # runs from before the seed was recorded
+    if seed is None:
+        seed = folder_seed(folders[2])  # runs from before the seed was recorded
     if seed is None:
         raise RunFileError(f"{CONFIG}: no seed")
     algo = config["algo"]
