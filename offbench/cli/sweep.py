@@ -8,7 +8,14 @@ import typer
 from rich.text import Text
 
 from offbench.cli import app
-from offbench.cli._common import console, err_console, fail, fitted_table, print_json
+from offbench.cli._common import (
+    console,
+    err_console,
+    exit_if_excluded,
+    fail,
+    fitted_table,
+    print_json,
+)
 
 _BACKENDS = ("local", "ray")
 
@@ -97,6 +104,10 @@ def sweep_cmd(
         print_json(result)
     else:
         _summary(result)
+    if "tables" in result:
+        exit_if_excluded(result["tables"]["excluded"],
+                         f"in {result['tables']['out']}/README.md"
+                         + (" and the JSON's tables.excluded" if json_out else " and above"))
     if failed:
         first = next(c for c in result["cells"] if c["status"] == "failed")
         fail(f"{failed} cell(s) failed after {first['attempts']} attempts, e.g. "
@@ -135,7 +146,7 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
 
     if proto.committed:
         mark_committed(proto.tables)
-    qerror, kept = [], []
+    qerror, kept, q_excluded = [], [], []
     for did in proto.datasets:
         group = proto.group_of(did)
         q_algos = [a for a in proto.algos if spec(a).has_q_values]
@@ -149,15 +160,17 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
         if not _have_checkpoints(proto, q_algos, did):
             kept.append(did)  # committed runs keep no checkpoint: their table stays as it is
             continue
-        run_qerror(q_algos, list(proto.seeds), dataset_id=did, runs_dir=proto.runs,
-                   out=proto.tables, overrides=settings, train=False, quiet=True)
+        doc = run_qerror(q_algos, list(proto.seeds), dataset_id=did, runs_dir=proto.runs,
+                         out=proto.tables, overrides=settings, train=False, quiet=True)
+        q_excluded += doc["excluded"]
         qerror.append(did)
     built = build_leaderboards(proto.runs, proto.tables, window=proto.window,
                                datasets=list(proto.datasets) if only_named else None)
     site = build_site(proto.runs, built["out"], window=proto.window)  # as leaderboard build
     return {"out": str(proto.tables), "qerror": qerror, "qerror_kept": kept,
             "leaderboards": built["datasets"], "written": len(built["written"]),
-            "site": site["index"]}
+            "site": site["index"], "excluded": built["excluded"] + [
+                e for e in q_excluded if e["path"] not in {b["path"] for b in built["excluded"]}]}
 
 
 def _check_tables_folder(proto, dry_run: bool) -> None:
@@ -223,3 +236,5 @@ def _summary(result: dict[str, Any]) -> None:
         if tables["qerror_kept"]:
             console.print(Text(f"Q-error tables kept as they were (runs without checkpoints): "
                                f"{', '.join(tables['qerror_kept'])}"))
+        for e in tables["excluded"]:
+            console.print(Text(f"excluded {e['path']}: {e['reason']}"))
