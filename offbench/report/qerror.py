@@ -36,6 +36,7 @@ from offbench.report.folders import MARKER, check_can_train, committed_root, tab
 from offbench.report.leaderboard import QERROR_SUFFIX, check_writable, dump_json, locked, slug
 from offbench.report.protocols import existing_runs, planned_protocol
 from offbench.train import DEFAULT_RUNS
+from offbench.train.run_store import has_file
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
@@ -244,7 +245,7 @@ def _existing_runs(algo: str, dataset, seeds: list[int], runs_dir: Path) -> list
 
     paths = [run_path(runs_dir, dataset.id, algo, s) for s in seeds]
     for seed, path in zip(seeds, paths, strict=True):
-        if not (path / SUMMARY).exists():
+        if not has_file(path, SUMMARY):
             raise InvalidInputError(
                 f"no complete run of {algo} seed {seed} on {dataset.id} in {runs_dir}; "
                 "train it with `offbench eval`, or drop --no-train to let qerror train it"
@@ -269,7 +270,7 @@ def plan_runs(algos: list[str], dataset, seeds: list[int], runs_dir: Path,
     check_can_train(runs_dir, [f"{a} seed {s}" for a in algos for s in todo[a]], "qerror")
     for algo in algos:
         for seed in seeds:
-            if not (run_path(runs_dir, dataset.id, algo, seed) / CHECKPOINT).exists():
+            if not has_file(run_path(runs_dir, dataset.id, algo, seed), CHECKPOINT):
                 raise InvalidInputError(
                     f"qerror cannot score {algo} seed {seed} in {runs_dir}: committed runs "
                     f"(below {root}, which holds {MARKER}) keep no {CHECKPOINT}; drop --runs "

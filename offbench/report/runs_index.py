@@ -16,6 +16,7 @@ from typing import Any
 
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import runs as runfiles
+from offbench.train.run_store import ARCHIVE_SUFFIX, StoredRun, stored_runs
 
 # Folder names come from ``run_path`` alone (the one naming rule), asked with placeholders.
 _SOME_ID, _SOME_ALGO = "ns/name-v0", "algo"
@@ -38,10 +39,10 @@ def dataset_id_from_folder(folder: str) -> str:
     return folder.replace(sep, "/")
 
 
-def _read_json(path: Path) -> Any:
+def _read_json(data: bytes | None) -> Any:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        return None if data is None else json.loads(data.decode("utf-8"))
+    except ValueError:
         return None
 
 
@@ -234,28 +235,31 @@ def _info_from_runs(dataset_id: str, configs: list[dict], sha: str | None,
     )
 
 
-def _run_dirs(root: Path) -> list[Path]:
-    """``<root>/<dataset>/<algo>/seed<k>/`` folders, skipping hidden (temp) ones."""
-    found = []
-    for d in sorted(root.glob("*/*/*")):
-        rel = d.relative_to(root).parts
-        if d.is_dir() and not any(p.startswith(".") for p in rel):
-            found.append(d)
-    return found
+def _unreadable(stored: StoredRun) -> Excluded:
+    """A run (or a whole archive) the file layer refused, named as far as its place says."""
+    parts = stored.rel.removesuffix(ARCHIVE_SUFFIX).split("/")
+    algo = parts[1] if len(parts) > 1 else None
+    seed = _seed_of({}, parts[2]) if len(parts) > 2 else None
+    return Excluded(stored.rel, dataset_id_from_folder(parts[0]), algo, seed,
+                    str(stored.problem))
 
 
-def _read_run(root: Path, d: Path) -> Run | Excluded:
-    """One run folder as a complete candidate run, or why it is left out."""
-    rel = d.relative_to(root).as_posix()
-    config = _read_json(d / runfiles.CONFIG)
+def _read_run(root: Path, stored: StoredRun) -> Run | Excluded:
+    """One run (a folder, or an archive's members) as a complete candidate run, or why
+    it is left out."""
+    if stored.problem:
+        return _unreadable(stored)
+    d, rel = stored.path, stored.rel
+    config = _read_json(stored.read(runfiles.CONFIG))
     if not isinstance(config, dict):
         return Excluded(rel, dataset_id_from_folder(d.parts[-3]), d.parts[-2],
                         _seed_of({}, d.name), "no readable config.json")
-    summary = _read_json(d / runfiles.SUMMARY)
+    summary = _read_json(stored.read(runfiles.SUMMARY))
     did = _dataset_id_of(config, summary, d.parts[-3])
     algo = str(config.get("algo") or d.parts[-2])
     seed = _seed_of(config, d.name)
-    evals = [e for e in runfiles.read_jsonl(d / runfiles.EVALS) if "mean_return" in e]
+    evals = [e for e in runfiles.parse_jsonl(stored.read(runfiles.EVALS))
+             if "mean_return" in e]
     reason = None
     if not isinstance(summary, dict):
         reason = "incomplete: no summary.json (still running, interrupted or failed)"
@@ -307,8 +311,8 @@ def scan_runs(
         )
     index = RunIndex(root=root, runs=[], excluded=[])
     by_dataset: dict[str, list[Run]] = {}
-    for d in _run_dirs(root):
-        found = _read_run(root, d)
+    for stored in stored_runs(root):
+        found = _read_run(root, stored)
         if isinstance(found, Excluded):
             index.excluded.append(found)
         else:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import BadProtocolError
+from offbench.train.run_store import has_file
 
 # A test hook (never set in use): "kill:<cell key>:<marker file>" makes the worker running
 # that cell SIGKILL itself at its first progress report, once (the marker remembers),
@@ -289,7 +290,7 @@ def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFile
     todo, ship = [], {}
     for seed in cell.seeds:
         run_dir = cell.path(runs, seed)
-        if (run_dir / SUMMARY).exists():
+        if has_file(run_dir, SUMMARY):  # in its folder or its dataset's archive
             have = recorded_protocol(run_dir)
             differ = [k for k in COMPARED if have[k] is not None
                       and have[k] != getattr(protocol, k)]

@@ -20,6 +20,7 @@ from typing import Any
 
 from offbench.sweep.backend import Backend, Event
 from offbench.sweep.cells import Cell, Task, seed_text, standing, write_back
+from offbench.train.run_store import stored_runs
 
 
 @dataclasses.dataclass
@@ -159,9 +160,9 @@ def measured_rates(runs: str | Path, algos: list[str]) -> dict[str, float]:
     from offbench.train.runs import SUMMARY
 
     rates: dict[str, list[float]] = {}
-    for path in Path(runs).glob(f"**/seed*/{SUMMARY}"):
+    for run in stored_runs(runs):  # plain folders and archives alike
         try:
-            s = json.loads(path.read_text())
+            s = json.loads(run.read(SUMMARY) or b"")
             rate = s["num_updates"] * s.get("stacked_seeds", 1) / s["wall_time_s"]
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
             continue

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import BadProtocolError, DamagedDataError, InvalidInputError
+from offbench.train.run_store import has_file, run_json
 
 
 def options_for(algos: list[str], overrides: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -39,11 +40,11 @@ COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision")
 def recorded_protocol(run_dir: Path) -> dict[str, Any]:
     """What a complete run's ``config.json`` says of the fields a score depends on
     (a run from before ``precision`` existed is fp32)."""
-    from offbench.train.runs import CONFIG, SUMMARY, read_json
+    from offbench.train.runs import CONFIG, SUMMARY
 
-    config = read_json(run_dir / CONFIG) if (run_dir / CONFIG).exists() else {}
+    config = run_json(run_dir, CONFIG) if has_file(run_dir, CONFIG) else {}
     proto = dict(config.get("protocol") or {}) if isinstance(config, dict) else {}
-    summary = read_json(run_dir / SUMMARY)
+    summary = run_json(run_dir, SUMMARY)
     if isinstance(summary, dict) and summary.get("num_updates") is not None:
         proto["num_updates"] = summary["num_updates"]
     proto.setdefault("precision", "fp32")
@@ -53,9 +54,9 @@ def recorded_protocol(run_dir: Path) -> dict[str, Any]:
 
 def _check_reusable(path: Path, dataset, protocol, need_checkpoint: bool) -> None:
     """A complete run is reused only on the same data and, given one, the same protocol."""
-    from offbench.train.runs import CHECKPOINT, SUMMARY, read_json
+    from offbench.train.runs import CHECKPOINT, SUMMARY
 
-    if read_json(path / SUMMARY).get("dataset_sha256") != dataset.sha256:
+    if run_json(path, SUMMARY).get("dataset_sha256") != dataset.sha256:
         raise DamagedDataError(
             f"run {path} was trained on another version of {dataset.id} (sha256 differs); "
             "delete it or pass another --runs folder"
@@ -70,7 +71,7 @@ def _check_reusable(path: Path, dataset, protocol, need_checkpoint: bool) -> Non
                 f"ask for {have[k]} to reuse it, or pass another --runs folder to train "
                 "the new protocol beside it"
             )
-    if need_checkpoint and not (path / CHECKPOINT).exists():
+    if need_checkpoint and not has_file(path, CHECKPOINT):
         raise DamagedDataError(
             f"run {path} is complete but has no {CHECKPOINT} (only a run trained here keeps "
             "one); pass another --runs folder to train runs with checkpoints"
@@ -82,7 +83,7 @@ def missing_seeds(algo: str, dataset_id: str, seeds: list[int], runs_dir: str | 
     """The seeds of ``algo`` with no complete run under ``runs_dir``."""
     from offbench.train.runs import SUMMARY, run_path
 
-    return [s for s in seeds if not (run_path(runs_dir, dataset_id, algo, s) / SUMMARY).exists()]
+    return [s for s in seeds if not has_file(run_path(runs_dir, dataset_id, algo, s), SUMMARY)]
 
 
 def ensure_runs(algo: str, dataset, seeds: list[int], runs_dir: str | Path,

@@ -104,8 +104,17 @@ def read_jsonl(path: Path, strict: bool = False) -> list[dict[str, Any]]:
     """
     if not path.exists():
         return []
-    records = []
-    lines = path.read_text(encoding="utf-8", errors="replace").split("\n")
+    return parse_jsonl(path.read_bytes(), strict, path)
+
+
+def parse_jsonl(data: bytes | None, strict: bool = False, path: Path | None = None
+                ) -> list[dict[str, Any]]:
+    """:func:`read_jsonl` of a file's bytes (None: no file, no records); ``path`` names
+    the file in a ``strict`` error."""
+    records: list[dict[str, Any]] = []
+    if data is None:
+        return records
+    lines = data.decode("utf-8", errors="replace").split("\n")
     for i, line in enumerate(lines):
         if not line.strip():
             continue

@@ -7,7 +7,7 @@ rooted anywhere at or above ``site/``)::
     site/index.html                      cross-dataset summary, aggregate, dataset list
     site/datasets/<stem>.html            one dataset's table, curves, P(A beats B)
     site/cards/<stem>.html  (+ -coverage.png for grid worlds)   dataset cards
-    site/runs/<dataset>/<algo>/seed<k>/config.json              copies of the runs' configs
+    site/configs/<stem>.html             every included run's config, one section per run
     site/assets/plotly.min.js  site.js  site.css                the only scripts
 
 Self-contained: no CDN and no network; plotly's offline bundle is copied once, from the
@@ -52,8 +52,9 @@ def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict
         body, configs = dataset_page.render(doc, index, card, window, reps, seed)
         files[dataset_page.page_name(did)] = page(f"Leaderboard: {did}", body, "../",
                                                   plots=True)
-        for path in configs:
-            files[path] = (index.root / Path(path).relative_to(dataset_page.RUNS)).read_bytes()
+        if configs is not None:
+            files[dataset_page.configs_page_name(did)] = page(f"Run configs: {did}", configs,
+                                                              "../")
     for did in sorted(entries):
         body, extra = cards.build_card(did, entries[did],
                                        dataset_page.page_name(did) if did in boards else None,

@@ -9,13 +9,14 @@ bootstrap seed), the matrix from ``compare``'s pairwise statistics.
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from offbench.report.leaderboard import _fmt, _listing, grid_lines
-from offbench.report.runs_index import RunIndex, dataset_folder
+from offbench.report.runs_index import Run, RunIndex, dataset_folder
 from offbench.report.site.html import cell, dl, esc, figure, layout_of, rounded, table
 
-RUNS = "runs"  # the site's copy of each run's config.json, under the runs' own layout
+CONFIGS = "configs"  # configs/<stem>.html: every included run's config, one page per dataset
 # (evaluation key, axis label, figure id)
 CURVE_PANELS = (("mean_return", "evaluation return", "curve-return"),
                 ("normalized", "normalized score", "curve-normalized"))
@@ -25,19 +26,41 @@ def page_name(dataset_id: str) -> str:
     return f"datasets/{dataset_folder(dataset_id)}.html"
 
 
-def config_files(index: RunIndex | None, did: str, algo: str) -> list[tuple[int, str]]:
-    """(seed, site-relative path of its config copy) for each run in the row."""
+def configs_page_name(dataset_id: str) -> str:
+    return f"{CONFIGS}/{dataset_folder(dataset_id)}.html"
+
+
+def _anchor(run: Run) -> str:
+    """The id of a run's section on its dataset's configs page: its folder's name."""
+    return f"{run.path.parent.name}-{run.path.name}"
+
+
+def config_links(index: RunIndex | None, did: str, algo: str) -> list[tuple[int, str]]:
+    """(seed, site-relative link to its config's section) for each run in the row."""
     if index is None:
         return []
-    return [(r.seed, f"{RUNS}/{index.relpath(r.path)}/config.json")
-            for r in index.select(did, algo)]
+    return [(r.seed, f"{configs_page_name(did)}#{_anchor(r)}") for r in index.select(did, algo)]
 
 
 def _config_links(index: RunIndex | None, doc: dict[str, Any], row: dict[str, Any]) -> str:
-    found = config_files(index, doc["dataset"]["dataset_id"], row["algo"])
+    found = config_links(index, doc["dataset"]["dataset_id"], row["algo"])
     if not found:  # the runs are not in the scanned folder: the Markdown's path, as text
         return esc(f"{row['configs']}/")
     return " ".join(f'<a href="../{esc(path)}">seed {seed}</a>' for seed, path in found)
+
+
+def configs_page(index: RunIndex, did: str, algos: list[str]) -> str:
+    """The body of a dataset's configs page: each included run's config.json as parsed,
+    printed again (never the file's bytes: nothing but the run's own data is published)."""
+    parts = ['<p>Each run\'s <code>config.json</code> (agent config, run protocol, '
+             'dataset id and sha256, versions), for the runs in the table.</p>\n']
+    for algo in algos:
+        for r in index.select(did, algo):
+            text = json.dumps(r.config, indent=2, sort_keys=True, ensure_ascii=False)
+            parts.append(f'<h2 id="{esc(_anchor(r))}">{esc(algo)} seed {r.seed}</h2>\n'
+                         f"<p><code>{esc(index.relpath(r.path))}</code></p>\n"
+                         f"<pre>{esc(text)}</pre>\n")
+    return "".join(parts)
 
 
 def table_rows(doc: dict[str, Any], index: RunIndex | None) -> list[str]:
@@ -201,8 +224,8 @@ def _pair_cell(found: dict, a: str, b: str) -> str:
 
 
 def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window: int,
-           reps: int, seed: int) -> tuple[str, list[str]]:
-    """The page's body, and the site paths of the configs it links to."""
+           reps: int, seed: int) -> tuple[str, str | None]:
+    """The page's body, and the body of its configs page (None: no runs to link)."""
     did = doc["dataset"]["dataset_id"]
     unit = "normalized score" if doc["score"] == "normalized" else "return (no reference scores)"
     has_runs = index is not None and bool(index.algos(did))
@@ -227,7 +250,9 @@ def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window
         body.append("<p>The runs behind this table are not in the runs folder the site was "
                     "built from: no curves.</p>\n")
     body.append(_excluded(doc["excluded"]))
-    configs = [p for row in doc["rows"] for _, p in config_files(index, did, row["algo"])]
+    configs = None
+    if index is not None and any(index.select(did, row["algo"]) for row in doc["rows"]):
+        configs = configs_page(index, did, [row["algo"] for row in doc["rows"]])
     return "".join(body), configs
 
 
