@@ -1,4 +1,4 @@
-"""`offbench leaderboard build|serve`, `offbench compare`, `offbench qerror`: runs -> tables,
+"""`offbench leaderboard build|pack|serve`, `offbench compare`, `offbench qerror`: runs -> tables,
 figures and the website."""
 
 from __future__ import annotations
@@ -111,6 +111,45 @@ def build_cmd(
                       highlight=False)
     for e in result["excluded"]:
         console.print(f"[yellow]excluded[/] {e['path']}: {e['reason']}", highlight=False)
+
+
+@leaderboard_app.command("pack")
+def pack_cmd(
+    runs: Annotated[str, typer.Option("--runs", help="The runs folder whose dataset folders "
+                                      "to pack.")] = DEFAULT_RUNS,
+    drop_checkpoints: Annotated[bool, typer.Option(
+        "--drop-checkpoints", help="Delete the runs' checkpoint.pt files (an archive keeps "
+        "none; qerror needs them, so run it first).")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
+) -> None:
+    """Pack each dataset's run folders into one archive, <runs>/<dataset>.tar.gz,
+    recorded in <runs>/index.json, and remove the folders.
+
+    Every reader (leaderboard build, compare, qerror, sweep) reads archives
+    as it reads folders; rebuilt tables are byte for byte the same. New run
+    folders beside an archive are merged into it; a run in both, an
+    incomplete run, a symlink or a stray file refuses the whole command.
+    The same runs always pack to the same bytes.
+
+    Example: `offbench leaderboard pack --runs leaderboards/runs`.
+    """
+    from offbench.report.packing import pack_runs
+
+    result = pack_runs(runs, drop_checkpoints=drop_checkpoints)
+    if json_out:
+        print_json(result)
+        return
+    for w in result["written"]:
+        console.print(f"packed {w['new_runs']} run(s) into {w['archive']} ({w['runs']} runs, "
+                      f"{w['bytes'] / 1e3:.0f} kB)", highlight=False)
+    dropped = sum(len(w["dropped"]) for w in result["written"])
+    if dropped:
+        console.print(f"deleted {dropped} checkpoint(s) (--drop-checkpoints)", highlight=False)
+    what = (f"packed {result['packed_runs']} run(s)" if result["written"]
+            else "nothing new to pack")
+    console.print(f"{what}; {result['runs']} holds {result['archives']} archive(s) "
+                  f"({result['bytes'] / 1e6:.1f} MB), listed in {result['index']}",
+                  highlight=False)
 
 
 @leaderboard_app.command("serve")
