@@ -30,9 +30,14 @@ from offbench.fs import atomic_write
 MARKER = "COMMITTED.md"
 TABLES = "leaderboard"  # the default tables folder inside a runs folder
 REGENERATE = "offbench sweep --protocol leaderboards/protocol.toml"
+PACK = "offbench leaderboard pack --runs leaderboards/runs --drop-checkpoints"
 MARKER_TEXT = (
     "# Committed leaderboard\n\n"
-    f"This folder is the committed leaderboard, regenerated end to end by `{REGENERATE}`.\n"
+    f"This folder is the committed leaderboard, regenerated end to end by `{REGENERATE}`,\n"
+    f"then `{PACK}`:\n"
+    "the sweep trains new runs as plain folders in `runs/`, and pack merges them into one\n"
+    "archive per dataset (`runs/<dataset>.tar.gz`, each one's sha256 in `runs/index.json`),\n"
+    "which every report command reads as it reads folders.\n"
     "offbench writes tables here only when `--out` names this folder, and its report\n"
     "commands (`compare --run-missing`, `qerror`) never train runs into it. Build your own\n"
     "tables with `offbench leaderboard build` (runs from `runs/`, tables into\n"

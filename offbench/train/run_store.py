@@ -266,7 +266,7 @@ def _subfolders(folder: Path, rel: str) -> tuple[list[tuple[str, Path]], list[St
         if e.is_symlink():
             if e.is_dir():
                 refused.append(StoredRun(sub, Path(e.path), _FOLDER,
-                                         f"{sub} is a symlinked folder (not followed)"))
+                                         "a symlinked folder (not followed)"))
         elif e.is_dir(follow_symlinks=False):
             found.append((sub, Path(e.path)))
     return found, refused
