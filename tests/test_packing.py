@@ -8,6 +8,7 @@ import json
 import shutil
 from pathlib import Path
 
+from offbench.report.compare import compare
 from offbench.report.leaderboard import build_leaderboards, slug
 from offbench.report.packing import pack_runs
 from offbench.report.runs_index import scan_runs
@@ -83,6 +84,11 @@ def test_build_over_archives_is_byte_identical_to_build_over_folders(tmp_path):
     configs = plain[f"site/configs/{slug(DS)}.html"].decode()
     assert 'id="dql-seed3"' in configs and "&quot;gamma&quot;: 0.99" in configs
     assert not any(name.startswith("site/runs/") for name in plain)
+    # compare reads the archives as it reads the folders (the same numbers, paths, exclusions)
+    both = [compare(tmp_path / k / "runs", ["dql", "diql"], expected_sha=EXPECTED_SHA,
+                    reps=REPS) for k in ("folders", "packed")]
+    assert [dict(c, runs=None) for c in both[:1]] == [dict(both[1], runs=None)]
+    assert both[0]["datasets"][0]["excluded"]  # the incomplete and the other-data runs
 
 
 def test_new_run_folders_beside_an_archive_are_read_and_merged(tmp_path):

@@ -101,7 +101,8 @@ def _dataset_section(index: RunIndex, did: str, algos: list[str], reps: int,
         "rows": [_row(a, rs, kind, reps, seed) for a, rs in groups.items()],
         "pairs": _pairs(groups, algos, kind, reps, seed),
         "excluded": [e.as_dict() for e in index.excluded_for(did)
-                     if e.algo in algos or e.path.split("/")[1] in folders],
+                     # algo None: a whole archive or dataset folder, every algorithm's
+                     if e.algo in algos or e.algo is None or e.path.split("/")[1] in folders],
     }
 
 

@@ -28,6 +28,7 @@ import json
 import os
 import stat
 import tarfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -95,10 +96,10 @@ def read_regular(path: Path, limit: int = MAX_FILE_BYTES) -> bytes:
         fd = open_regular(path)
     except NotRegularFileError:
         raise Refused(f"{path.name} is not a regular file") from None
-    except OSError as exc:
+    except OSError:
         if os.path.islink(path):
             raise Refused(f"{path.name} is a symlink (not followed)") from None
-        raise exc
+        raise
     with os.fdopen(fd, "rb") as f:
         data = f.read(limit + 1)
     if len(data) > limit:
@@ -186,7 +187,7 @@ def parse_archive(data: bytes, stem: str) -> dict[str, dict[str, bytes]]:
                     raise Refused(f"member {member.name!r} appears twice")
                 f = tar.extractfile(member)
                 runs.setdefault(rel, {})[name] = f.read() if f else b""
-    except (tarfile.TarError, OSError, EOFError) as exc:
+    except (tarfile.TarError, OSError, EOFError, zlib.error) as exc:
         raise Refused(f"not a readable tar.gz ({type(exc).__name__})") from None
     return runs
 
