@@ -107,7 +107,7 @@ def test_qerror_refuses_what_it_cannot_score(tmp_path):
     with pytest.raises(OffbenchError):
         run_qerror(["dql"], [0], dataset_id=other, runs_dir=tmp_path, out=tmp_path)
     with pytest.raises(OffbenchError, match="not an option"):
-        run_qerror(["dql"], [0], dataset_id=did, runs_dir=tmp_path, out=tmp_path,
+        run_qerror(["dql"], [0], dataset_id=did, runs_dir=tmp_path, out=tmp_path / "o",
                    overrides={"no_such_option": 1})
 
 

@@ -42,9 +42,14 @@ OWNED_TEXT = ("offbench builds leaderboard tables and the website into this fold
               "(`offbench leaderboard build`) and may replace any file in it.\n")
 COMMITTED_DIR = "leaderboards"  # the committed leaderboard in a checkout
 REGENERATE = "offbench sweep --protocol leaderboards/protocol.toml"
+PACK = "offbench leaderboard pack --runs leaderboards/runs --drop-checkpoints"
 MARKER_TEXT = (
     "# Committed leaderboard\n\n"
-    f"This folder is the committed leaderboard, regenerated end to end by `{REGENERATE}`.\n"
+    f"This folder is the committed leaderboard, regenerated end to end by `{REGENERATE}`,\n"
+    f"then `{PACK}`:\n"
+    "the sweep trains new runs as plain folders in `runs/`, and pack merges them into one\n"
+    "archive per dataset (`runs/<dataset>.tar.gz`, each one's sha256 in `runs/index.json`),\n"
+    "which every report command reads as it reads folders.\n"
     "offbench writes tables here only when `--out` names this folder, and its report\n"
     "commands (`compare --run-missing`, `qerror`) never train runs into it. Build your own\n"
     "tables with `offbench leaderboard build` (runs from `runs/`, tables into\n"

@@ -17,6 +17,7 @@ from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import run_schema
 from offbench.train import runs as runfiles
+from offbench.train.run_store import ARCHIVE_SUFFIX, StoredRun, stored_runs
 
 # Folder names come from ``run_path`` alone (the one naming rule), asked with placeholders.
 _SOME_ID, _SOME_ALGO = "ns/name-v0", "algo"
@@ -217,20 +218,22 @@ def _info_from_runs(dataset_id: str, configs: list[dict], sha: str | None,
     )
 
 
-def _run_dirs(root: Path) -> list[Path]:
-    """``<root>/<dataset>/<algo>/seed<k>/`` folders, skipping hidden (temp) ones."""
-    found = []
-    for d in sorted(root.glob("*/*/*")):
-        rel = d.relative_to(root).parts
-        if d.is_dir() and not any(p.startswith(".") for p in rel):
-            found.append(d)
-    return found
+def _unreadable(stored: StoredRun) -> Excluded:
+    """A run (or a whole archive) the file layer refused, named as far as its place says."""
+    parts = stored.rel.removesuffix(ARCHIVE_SUFFIX).split("/")
+    did, _, _ = _folder_ids((parts[0], "", ""))
+    algo = parts[1] if len(parts) > 1 else None
+    seed = run_schema.folder_seed(parts[2]) if len(parts) > 2 else None
+    return Excluded(stored.rel, did, algo, seed, str(stored.problem), damaged=True)
 
 
-def _read_run(root: Path, d: Path) -> Run | Excluded:
-    """One run folder as a complete candidate run, or why it is left out."""
-    files = run_schema.folder_files(d)
-    return run_from_files(d, d.relative_to(root).as_posix(), files)
+def _read_run(stored: StoredRun) -> Run | Excluded:
+    """One run (a folder, or an archive's members) as a complete candidate run, or why
+    it is left out."""
+    if stored.problem:
+        return _unreadable(stored)
+    files = {name: stored.read(name) for name in run_schema.FILES}
+    return run_from_files(stored.path, stored.rel, files)
 
 
 def run_from_files(d: Path, rel: str, files: dict[str, bytes | None]) -> Run | Excluded:
@@ -297,8 +300,8 @@ def scan_runs(
         )
     index = RunIndex(root=root, runs=[], excluded=[])
     by_dataset: dict[str, list[Run]] = {}
-    for d in _run_dirs(root):
-        found = _read_run(root, d)
+    for stored in stored_runs(root):
+        found = _read_run(stored)
         if isinstance(found, Excluded):
             index.excluded.append(found)
         else:

@@ -301,9 +301,9 @@ def _inert(watched, page_url: str) -> str:  # noqa: F811
     the page's text."""
     assert watched.open(page_url).status == 200, page_url
     watched.page.locator("table th").first.click()
-    quality = watched.page.locator('select[data-filter="quality"]')
-    if quality.count():
-        quality.first.select_option(value='x"><svg onload=window.__pwned=2>')
+    env = watched.page.locator('select[data-filter="env"]')
+    if env.count():  # the filter whose option value is the injected env id
+        env.first.select_option(value=INJECTED["env_id"])
     got = watched.page.evaluate(INERT)
     assert got["pwned"] == "undefined" and got["elements"] == 0 and got["scripts"] == 0, (
         page_url, got)
@@ -322,6 +322,8 @@ def test_injected_markup_in_ids_and_metadata_stays_text_in_chromium(tmp_path, wa
             'a[href^="datasets/"]', "els => els.map(e => e.href)")))
         for page_url in pages:
             shown += _inert(watched, page_url)
-    assert len(pages) == 2 and watched.errors == [] and watched.outside == []
-    for text in (ALGO, DATASET, *INJECTED.values()):
+    # runs whose ids carry markup are excluded by the strict reader (not an algorithm
+    # name, not a dataset id); the page names them by folder, as text
+    assert len(pages) == 1 and watched.errors == [] and watched.outside == []
+    for text in (ALGO.replace(":", "."), *INJECTED.values()):
         assert text in shown, text  # shown literally, not dropped
