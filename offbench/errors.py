@@ -47,6 +47,10 @@ class BusyError(OffbenchError):
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
-    """Return ' Did you mean X?' for the closest choice, or '' if none is close."""
-    close = difflib.get_close_matches(name, [c for c in choices if c != name], n=1, cutoff=0.5)
-    return f" Did you mean '{close[0]}'?" if close else ""
+    """Return ' Did you mean X?' for the closest choice, or '' if none is close.
+
+    Case is ignored in the match (``DIQL`` finds ``diql``), never in the answer.
+    """
+    folded = {c.casefold(): c for c in choices if c != name}
+    close = difflib.get_close_matches(name.casefold(), list(folded), n=1, cutoff=0.5)
+    return f" Did you mean '{folded[close[0]]}'?" if close else ""

@@ -17,16 +17,16 @@ from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
 
 def option(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
            lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-           hi_open: bool = False, max_len: int | None = None,
+           hi_open: bool = False, min_len: int | None = None, max_len: int | None = None,
            check: Callable[[str, Any], None] | None = None) -> Any:
     """A config field with its help text (``offbench eval --list-options``) and its bounds.
 
-    ``lo``/``hi`` bound a number, or each entry of a tuple of ints (``max_len`` bounds
-    its length); ``lo_open``/``hi_open`` exclude the bound itself. ``check(name, value)``
-    raises for anything a range cannot say (a device that must exist).
+    ``lo``/``hi`` bound a number, or each entry of a tuple of ints (``min_len`` and
+    ``max_len`` bound its length); ``lo_open``/``hi_open`` exclude the bound itself.
+    ``check(name, value)`` raises for anything a range cannot say (a device that must exist).
     """
     meta = {"help": help, "choices": choices, "lo": lo, "hi": hi, "lo_open": lo_open,
-            "hi_open": hi_open, "max_len": max_len, "check": check}
+            "hi_open": hi_open, "min_len": min_len, "max_len": max_len, "check": check}
     return field(default=default, metadata=meta)
 
 
@@ -65,6 +65,8 @@ MAX_WIDTH = 16_384
 MAX_LAYERS = 16
 MAX_BATCH = 65_536
 MAX_SEED = 2**32 - 1
+# Evaluation runs its episodes as one vector env: more than this is a typo, not precision.
+MAX_EVAL_EPISODES = 10_000
 
 
 @dataclass
@@ -75,19 +77,19 @@ class AgentConfig:
     fails with one line before any work starts.
     """
 
-    seed: int = option(0, "seed for network init, batch sampling and evaluation envs",
-                       lo=0, hi=MAX_SEED)
+    seed: int = option(0, "seed for network init, batch sampling and evaluation envs; "
+                       "set per run by --seeds, not by --set", lo=0, hi=MAX_SEED)
     batch_size: int = option(256, "transitions per update (IQL/CQL papers: 256)",
                              lo=1, hi=MAX_BATCH)
     gamma: float = option(0.99, "discount factor (DQN, Mnih et al. 2015: 0.99)", lo=0.0, hi=1.0)
     lr: float = option(3e-4, "Adam learning rate for every network (IQL/CQL papers: 3e-4)",
                        lo=0.0)
     hidden: tuple[int, ...] = option((256, 256), "MLP hidden widths, e.g. 256,256 (IQL: 2x256)",
-                                     lo=1, hi=MAX_WIDTH, max_len=MAX_LAYERS)
+                                     lo=1, hi=MAX_WIDTH, min_len=1, max_len=MAX_LAYERS)
     num_updates: int = option(5000, "gradient updates to run (what --steps sets)", lo=1)
     eval_every: int = option(1000, "evaluate (and checkpoint) every this many updates", lo=1)
     eval_episodes: int = option(10, "greedy episodes per evaluation, run as one vector env",
-                                lo=1)
+                                lo=1, hi=MAX_EVAL_EPISODES)
     log_every: int = option(100, "average metrics over this many updates per metrics.jsonl line",
                             lo=1)
     device: str = option("cpu", "torch device: cpu, cuda, cuda:1, mps", check=check_device)
@@ -177,8 +179,8 @@ def _bounds_text(f: dataclasses.Field, default: Any) -> str | None:
     if meta.get("lo") is None and meta.get("hi") is None:
         return None
     if isinstance(default, tuple):
-        most = f" (at most {meta['max_len']})" if meta.get("max_len") is not None else ""
-        return f"each {_requirement(meta, integer=True)}{most}"
+        count = _count_text(meta)
+        return f"each {_requirement(meta, integer=True)}" + (f"; {count}" if count else "")
     return _requirement(meta, integer=isinstance(default, int) and not isinstance(default, bool))
 
 
@@ -209,6 +211,16 @@ def _requirement(meta: Any, integer: bool) -> str:
     return "a finite number"
 
 
+def _count_text(meta: Any) -> str:
+    """How many entries a tuple option takes, e.g. '1 to 16 of them'; '' if any number."""
+    least, most = meta.get("min_len"), meta.get("max_len")
+    if least is not None and most is not None:
+        return f"{least} to {most} of them"
+    if most is not None:
+        return f"at most {most}"
+    return f"at least {least}" if least is not None else ""
+
+
 def _in_range(x: float, meta: Any) -> bool:
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and (x < lo or (meta.get("lo_open") and x == lo)):
@@ -226,7 +238,10 @@ def _checked(f: dataclasses.Field, value: Any) -> Any:
     shown = _FLAGS.get(f.name, f.name)
 
     def bad(requirement: str) -> InvalidInputError:
-        return InvalidInputError(f"{shown} must be {requirement}, got {value!r}")
+        # A width list shows as typed (hidden=''), not as the tuple it was parsed into.
+        got = (",".join(map(str, value)) if isinstance(value, list | tuple)
+               and isinstance(default, tuple) else value)
+        return InvalidInputError(f"{shown} must be {requirement}, got {got!r}")
 
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -241,13 +256,13 @@ def _checked(f: dataclasses.Field, value: Any) -> Any:
             raise bad(_requirement(meta, integer=False))
         value = float(value)
     elif isinstance(default, tuple):
-        limit = meta.get("max_len")
-        ok = isinstance(value, list | tuple) and (limit is None or len(value) <= limit)
+        least, most = meta.get("min_len") or 0, meta.get("max_len")
+        ok = isinstance(value, list | tuple) and least <= len(value) <= (most or len(value))
         if not ok or not all(_is_int(x) and _in_range(x, meta) for x in value):
             each = _requirement(meta, integer=True).replace("integer", "integers", 1)
             each = each.removeprefix("an ").removeprefix("a ")
-            most = f" (at most {limit})" if limit is not None else ""
-            raise bad(f"comma-separated {each}{most}")
+            count = _count_text(meta)
+            raise bad(f"comma-separated {each}" + (f" ({count})" if count else ""))
         value = tuple(int(x) for x in value)
     elif isinstance(default, str) and not isinstance(value, str):
         raise bad("a string")
@@ -295,7 +310,8 @@ def _parse(name: str, text: str, default: Any) -> Any:
         if isinstance(default, float):
             return float(text)
         if isinstance(default, tuple):
-            return tuple(int(x) for x in text.split(",") if x.strip())
+            # An empty entry (64,,64 or a trailing comma) is a typo, not a missing layer.
+            return tuple(int(x) for x in text.split(",")) if text else ()
     except ValueError:
         if isinstance(default, tuple):
             like = "comma-separated integers like " + ",".join(map(str, default))

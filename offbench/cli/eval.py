@@ -62,6 +62,7 @@ def _list_options(algo: str) -> None:
         default = o["default"]
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else str(default)
         extra = f" (one of: {', '.join(o['choices'])})" if o["choices"] else ""
+        extra += f" ({o['bounds']})" if o["bounds"] else ""
         table.add_row(o["name"], shown, o["help"] + extra)
     console.print(table)
 

@@ -29,10 +29,8 @@ app.add_typer(leaderboard_app, name="leaderboard")
 
 def _split(values: list[str] | None) -> list[str]:
     """`--algo a,b --algo c` -> [a, b, c] (order kept, duplicates dropped)."""
-    out: list[str] = []
-    for v in values or []:
-        out += [x.strip() for x in v.split(",") if x.strip() and x.strip() not in out]
-    return out
+    names = [x.strip() for v in values or [] for x in v.split(",") if x.strip()]
+    return list(dict.fromkeys(names))
 
 
 def _overrides(set_: list[str] | None, steps: int | None, eval_every: int | None,
@@ -143,11 +141,13 @@ def compare_cmd(
     algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms, e.g. "
                                        "diql,iql or mypkg.mod:MyAgent,diql (every pair, in this order).")],
     dataset: Annotated[list[str] | None, typer.Option(
-        "--dataset", help="Dataset id (repeatable; default: every dataset with runs).")] = None,
+        "--dataset", help="Dataset id (repeatable; default: every dataset with runs; "
+        "required with --run-missing).")] = None,
     runs: Annotated[str, typer.Option("--runs", help=RUNS_HELP)] = DEFAULT_RUNS,
     run_missing: Annotated[bool, typer.Option(
         "--run-missing", help="Train missing algorithm x dataset x seed runs first, with the "
-        "protocol of the runs they are compared with.")] = False,
+        "protocol of the runs they are compared with (needs --dataset: the datasets to "
+        "train on).")] = False,
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds for --run-missing: 0-4, 0,2,5.")] = "0-4",
     steps: Annotated[int | None, typer.Option("--steps", help="Updates per run for "
                                               "--run-missing (default: the compared runs', "
@@ -174,7 +174,8 @@ def compare_cmd(
     from offbench.report.compare import compare, render_markdown
     from offbench.report.compare import run_missing as train_missing
 
-    names = _split([algos])
+    # Not _split: a repeated name is refused (check_algos), not silently dropped.
+    names = [x.strip() for x in algos.split(",") if x.strip()]
     if run_missing:
         from offbench.train import parse_seeds
 

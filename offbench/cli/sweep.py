@@ -13,8 +13,15 @@ from offbench.cli._common import console, err_console, fail, fitted_table, print
 _BACKENDS = ("local", "ray")
 
 
-def _csv(text: str | None) -> list[str] | None:
-    return [x.strip() for x in text.split(",") if x.strip()] if text else None
+def _csv(text: str | None, flag: str = "--algos") -> list[str] | None:
+    """A comma list, or None when the flag is not given (the protocol file's list)."""
+    if text is None:
+        return None
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    if not names:  # `--algos ""` would silently mean every algorithm of the file
+        fail(f"{flag} {text!r} names nothing; give at least one, or leave {flag} out for "
+             "the protocol file's list")
+    return names
 
 
 @app.command("sweep")
@@ -72,8 +79,8 @@ def sweep_cmd(
     if retries < 0 or (workers is not None and workers < 1):
         fail("--retries must be 0 or more and --workers 1 or more")
     proto = load_protocol(protocol, {
-        "algos": _csv(algos), "datasets": _csv(datasets),
-        "seeds": parse_seeds(seeds) if seeds else None, "num_updates": steps,
+        "algos": _csv(algos), "datasets": _csv(datasets, "--datasets"),
+        "seeds": parse_seeds(seeds) if seeds is not None else None, "num_updates": steps,
         "sets": parse_sets(set_ or [])})
     states = driver.plan(cells_of(proto), proto.runs)
     if dry_run:

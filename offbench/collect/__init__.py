@@ -193,22 +193,31 @@ def _metadata(env, policy: str, seed: int, command: str, recipe: dict) -> dict[s
 
 
 def _check_flat_space(env) -> None:
-    """Datasets hold one array per observation: a Dict space (MiniGrid's own) is refused,
-    naming offbench's image-only variant where there is one."""
+    """Datasets hold one Box array per observation. A Dict space (MiniGrid's own) is
+    refused, naming offbench's image-only variant where there is one; so is a Discrete
+    one: its state index would be recorded, and learned from, as one number, with no
+    stated encoding, and evaluation re-makes the raw env."""
     import gymnasium
 
-    if isinstance(env.observation_space, gymnasium.spaces.Box | gymnasium.spaces.Discrete):
+    space = env.observation_space
+    if isinstance(space, gymnasium.spaces.Box):
         return
     from offbench.envs import MINIGRID_VARIANTS
 
     env.close()
+    if isinstance(space, gymnasium.spaces.Discrete):
+        raise InvalidInputError(
+            f"{env.spec.id} has observation space {space}, a state index; offbench collects "
+            "Box observations only; register a variant that emits a one-hot Box (gymnasium."
+            "wrappers.FlattenObservation does) and collect on it"
+        )
     ours = [k for k, (v, _) in MINIGRID_VARIANTS.items() if v == env.spec.id]
     hint = (f"collect on {ours[0]}, its symbolic image alone" if ours else
             "wrap the env so it emits one array (e.g. minigrid.wrappers.ImgObsWrapper) and "
             "register it with Gymnasium")
     raise InvalidInputError(
-        f"{env.spec.id} has observation space {type(env.observation_space).__name__}, not a "
-        f"Box or Discrete array; {hint}"
+        f"{env.spec.id} has observation space {type(space).__name__}, not a Box array; "
+        f"{hint}"
     )
 
 

@@ -7,7 +7,7 @@ import sys
 
 from offbench.data.dataset import Dataset
 from offbench.data.ids import NotInstalledError
-from offbench.errors import UnknownIdError, did_you_mean
+from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 
 
 def known_ids() -> list[str]:
@@ -31,10 +31,9 @@ def load_dataset(dataset_id: str, download: bool = True, remote: str | None = No
     from a mirror named by ``remote`` or ``$OFFBENCH_REMOTE``.
     """
     from offbench.data import store
-    from offbench.data.ids import parse_id
     from offbench.data.minari_io import load_minari, local_minari_ids
 
-    did = str(parse_id(dataset_id))
+    did = parsed_id(dataset_id)
     if store.exists(did):  # installed, or damaged: either way the store's answer
         return store.load_installed(did)
     if did in local_minari_ids():
@@ -49,6 +48,17 @@ def load_dataset(dataset_id: str, download: bool = True, remote: str | None = No
         f"unknown dataset '{did}'.{hint} `offbench datasets list` shows what is available"
         + ("" if hint else "; `offbench download ID` fetches a standard one")
     )
+
+
+def parsed_id(dataset_id: str) -> str:
+    """The canonical id; a malformed one close to a known id names it (a missing -v0)."""
+    from offbench.data.ids import parse_id
+
+    try:
+        return str(parse_id(dataset_id))
+    except InvalidInputError as exc:
+        hint = did_you_mean(dataset_id, known_ids()) if isinstance(dataset_id, str) else ""
+        raise InvalidInputError(f"{exc}.{hint}" if hint else str(exc)) from None
 
 
 def _download_and_load(did: str, remote: str | None) -> Dataset:

@@ -25,6 +25,22 @@ from offbench.report.protocols import check_like_for_like, existing_runs, planne
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
 
 
+def check_algos(algos: list[str]) -> None:
+    """At least two algorithms, each named once: ``dql,dql`` compares a method with
+    itself (P = 0.50, a difference of 0) and would read as a result."""
+    if len(algos) < 2:
+        raise InvalidInputError("compare needs at least two algorithms: --algos A,B[,C...]")
+    seen: dict[str, str] = {}
+    for algo in algos:
+        folder = algo_folder(algo)  # pkg.mod:Class and pkg.mod.Class are one method's runs
+        if folder in seen:
+            same = algo if seen[folder] == algo else f"{seen[folder]} and {algo}"
+            raise InvalidInputError(
+                f"--algos names {same} twice; name each algorithm once, e.g. --algos "
+                f"{seen[folder]},{next(a for a in ('diql', 'iql') if a != seen[folder])}")
+        seen[folder] = algo
+
+
 def _r(x: float | None) -> float | None:
     return None if x is None else round(float(x), 4)
 
@@ -117,8 +133,7 @@ def compare(
     allow_mixed: bool = False,
 ) -> dict[str, Any]:
     """The comparison as a JSON-able dict (see the module docstring)."""
-    if len(algos) < 2:
-        raise InvalidInputError("compare needs at least two algorithms: --algos A,B[,C...]")
+    check_algos(algos)
     stats.check_reps(reps)
     index = scan_runs(runs_dir, expected_sha=expected_sha, lookup=lookup)
     missing = [a for a in algos if not any(select(index, d, a) for d in index.datasets())]
@@ -153,8 +168,10 @@ def run_missing(
     from offbench.train import ensure_runs, options_for
     from offbench.train.ensure import missing_seeds
 
+    check_algos(algos)
     if not datasets:
-        raise InvalidInputError("--run-missing needs at least one --dataset to train on")
+        raise InvalidInputError("--run-missing needs --dataset: name the dataset(s) to train "
+                                "on, e.g. --dataset offbench/cartpole/dqlrnd-v0 (repeatable)")
     per_algo = options_for(algos, overrides)
     plans = []
     for did in datasets:  # every check first: nothing trains if one dataset is refused

@@ -20,6 +20,7 @@ from typing import Any
 
 from offbench.sweep.backend import Backend, Event
 from offbench.sweep.cells import Cell, Task, seed_text, standing, write_back
+from offbench.train.protocol import resolve_options
 
 
 @dataclasses.dataclass
@@ -54,6 +55,7 @@ class CellState:
 
 def plan(cells: list[Cell], runs: str | Path) -> list[CellState]:
     """Each cell narrowed to the seeds still to train (complete ones are kept)."""
+    check_options(cells)
     states = []
     for cell in cells:
         todo, ship = standing(cell, runs)
@@ -63,6 +65,18 @@ def plan(cells: list[Cell], runs: str | Path) -> list[CellState]:
             narrowed = dataclasses.replace(cell, seeds=tuple(todo))
             states.append(CellState(narrowed, ship=ship))
     return states
+
+
+def check_options(cells: list[Cell]) -> None:
+    """Every cell's options read as its worker will read them, before any cell starts:
+    a bad value (``--set hidden=``, a seed, an out-of-bounds budget) is one line now,
+    not a cell failing its retries in a worker."""
+    seen = set()
+    for cell in cells:
+        key = (cell.algo, repr(sorted(cell.settings.items())))
+        if key not in seen:
+            seen.add(key)
+            resolve_options(cell.algo, cell.settings)
 
 
 def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[], Backend],

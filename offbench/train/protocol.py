@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from offbench import fs
+from offbench.agents import get_algo, make_config
+from offbench.agents.config import MAX_EVAL_EPISODES, option, validate
 from offbench.errors import InvalidInputError
 from offbench.train.precision import check_precision
 
@@ -21,26 +23,39 @@ _FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
 _TEXT_FLAGS = {"precision": "--precision"}
 
 
+def _check_precision(name: str, value: str) -> None:
+    check_precision(value)
+
+
 @dataclass(frozen=True)
 class RunProtocol:
-    """Updates to run and the evaluation cadence; the seeds stay a list beside it."""
+    """Updates to run and the evaluation cadence; the seeds stay a list beside it.
 
-    num_updates: int = 5000
-    eval_every: int = 1000
-    eval_episodes: int = 10
-    log_every: int = 100
-    precision: str = "fp32"  # "bf16": mixed precision (offbench.train.precision)
+    Bounds are declared as the agents' options declare theirs (``option``), and checked
+    by the same ``validate``: one style, one wording of every refusal.
+    """
+
+    num_updates: int = option(5000, "gradient updates per run", lo=1)
+    eval_every: int = option(1000, "evaluate and checkpoint every this many updates", lo=1)
+    eval_episodes: int = option(10, "greedy episodes per evaluation", lo=1,
+                                hi=MAX_EVAL_EPISODES)
+    log_every: int = option(100, "updates averaged per metrics.jsonl line", lo=1)
+    # "bf16": mixed precision (offbench.train.precision)
+    precision: str = option("fp32", "fp32 or bf16", check=_check_precision)
 
     def __post_init__(self) -> None:
-        for name, flag in _FLAGS.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise InvalidInputError(f"{flag} must be a positive integer, got {value!r}")
-        check_precision(self.precision)
+        validate(self)
 
     @classmethod
     def split(cls, overrides: dict[str, Any] | None) -> tuple[RunProtocol, dict[str, Any]]:
         """(protocol, the agent's own overrides) from ``--set``-style overrides."""
+        if "seed" in (overrides or {}):
+            # Each run's config gets its seed from the seed list; a --set seed would be
+            # overwritten in every run, so the user's number would silently mean nothing.
+            seed = overrides["seed"]
+            raise InvalidInputError(
+                f"seed={seed} cannot be set as an option: each run's seed comes from --seeds "
+                f"(a protocol file's seeds); drop it and pass --seeds {seed}")
         agent, mine, text = {}, {}, {}
         for key, value in (overrides or {}).items():
             target = mine if key in _FLAGS else text if key in _TEXT_FLAGS else agent
@@ -64,6 +79,16 @@ class RunProtocol:
         fields = {f.name for f in dataclasses.fields(config)}
         return dataclasses.replace(config, **{k: v for k, v in dataclasses.asdict(self).items()
                                               if k in fields})
+
+
+def resolve_options(algo: str, overrides: dict[str, Any] | None,
+                    protocol: RunProtocol | None = None) -> tuple[RunProtocol, Any]:
+    """(run protocol, agent config) that ``overrides`` ask for, every value checked: the
+    one reading of ``--set``-style options, so a sweep can refuse a bad one before any
+    cell starts, as ``run_seeds`` does before its first update."""
+    split, agent_over = RunProtocol.split(overrides)
+    protocol = protocol or split
+    return protocol, protocol.apply_to(make_config(get_algo(algo), agent_over))
 
 
 def check_seed_count(seeds) -> None:

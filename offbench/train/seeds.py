@@ -19,10 +19,15 @@ import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from offbench.agents import get_algo, spec
+from offbench.agents import spec
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import progress, runs
-from offbench.train.protocol import RunProtocol, check_memory, check_seed_count
+from offbench.train.protocol import (
+    RunProtocol,
+    check_memory,
+    check_seed_count,
+    resolve_options,
+)
 
 # Below this many seed-updates a second core saves less than a forked worker's start-up
 # (~0.3 s: it inherits the imports and the dataset), so small runs stay in one process.
@@ -396,7 +401,6 @@ def run_seeds(
     logger names (or a comma list, or classes) besides the always-on JSONL, e.g.
     ``"tensorboard"`` (:mod:`offbench.train.loggers`); each worker writes its own seeds'.
     """
-    from offbench.agents import make_config
     from offbench.data import catalog_entries, load_dataset
     from offbench.train.loggers import resolve_loggers
     from offbench.train.loop import check_trainable
@@ -404,9 +408,7 @@ def run_seeds(
 
     check_seed_count(seeds)
     loggers = resolve_loggers(logger)
-    split, agent_over = RunProtocol.split(overrides)
-    protocol = protocol or split
-    config = protocol.apply_to(make_config(get_algo(algo), agent_over))
+    protocol, config = resolve_options(algo, overrides, protocol)
     check_supported(protocol.precision, getattr(config, "device", "cpu"))
     runs.ensure_writable(out)
     dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
