@@ -12,3 +12,15 @@ def _temp_homes(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari-datasets"))
     monkeypatch.delenv("OFFBENCH_REMOTE", raising=False)
     yield home
+
+
+@pytest.fixture
+def without_plugins(monkeypatch):
+    """Hide installed plug-ins (algorithms, loggers): a test that asserts a did-you-mean or
+    a list of known names must not depend on what else is installed (the README's own
+    ``ddqn`` is closer to ``dqn`` than ``dql`` is)."""
+    from offbench.agents import registry
+    from offbench.train import loggers
+
+    monkeypatch.setattr(registry, "_plugins", dict)
+    monkeypatch.setattr(loggers, "_plugins", dict)

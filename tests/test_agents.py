@@ -121,6 +121,7 @@ def test_loading_another_agents_state_is_one_clear_error():
         small.load_state_dict(dql.state_dict())
 
 
+@pytest.mark.usefixtures("without_plugins")
 def test_unknown_algo_gets_did_you_mean():
     with pytest.raises(UnknownIdError, match="Did you mean 'diql'"):
         get_algo("diqll")

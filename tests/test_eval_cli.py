@@ -95,6 +95,7 @@ def test_help_documents_shared_options():
     (["--algo", "dql", "--set", "lr"], "--set 'lr': expected key=value"),
     (["--algo", "dql", "--dataset", "test/cartpole/heuristc-v0"], "unknown dataset"),
 ])
+@pytest.mark.usefixtures("without_plugins")  # an installed ddqn would be the closer match
 def test_bad_input_is_one_clear_line(args, pattern, dataset_id, tmp_path):
     if "--dataset" not in args:
         args = [*args, "--dataset", dataset_id]

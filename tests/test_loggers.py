@@ -102,6 +102,7 @@ def test_resume_rewrites_the_event_file_without_points_after_the_checkpoint(tmp_
     _assert_equals_jsonl(run_dir)
 
 
+@pytest.mark.usefixtures("without_plugins")  # "Known:" lists installed logger plug-ins too
 def test_an_unknown_logger_is_one_line_naming_the_known_ones():
     result = run("eval", "--algo", "dql", "--logger", "tensorbord")
     one_line_error(result, "unknown logger 'tensorbord'. Did you mean 'tensorboard'? "

@@ -1,0 +1,141 @@
+"""Mistakes that used to be accepted silently (issue 25): each is refused before any work,
+exit 2, with one line naming the problem and the fix."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from offbench.data import store
+from tests._cli import one_line_error, run
+from tests._data_fixtures import write_hand_built
+from tests._report_fixtures import DS, make_board
+
+CART = "offbench/cartpole/dqlrnd-v0"
+PROTOCOL = f"""\
+algos = ["dql", "diql"]
+datasets = ["{CART}"]
+seeds = "0-1"
+
+[settings]
+num_updates = 200
+"""
+
+
+@pytest.fixture
+def runs(tmp_path):
+    make_board(tmp_path / "runs")
+    return tmp_path / "runs"
+
+
+@pytest.mark.parametrize("algos, named", [
+    ("dql,dql", "--algos names dql twice; name each algorithm once, e.g. --algos dql,diql"),
+    ("dql, diql,dql", "--algos names dql twice"),
+    # one method under both of its spellings: the same runs folder
+    ("mypkg.agents:New,mypkg.agents.New", "names mypkg.agents:New and mypkg.agents.New twice"),
+])
+def test_compare_refuses_an_algorithm_named_twice(runs, algos, named):
+    one_line_error(run("compare", "--algos", algos, "--runs", str(runs), "--dataset", DS), named)
+    # --run-missing would train it twice: refused before anything is trained
+    one_line_error(run("compare", "--algos", algos, "--runs", str(runs), "--dataset", DS,
+                       "--run-missing"), "twice")
+    assert not list(runs.glob("*/mypkg*"))
+
+
+def test_compare_run_missing_needs_a_dataset_and_the_help_says_so(runs):
+    one_line_error(run("compare", "--algos", "dql,cql", "--runs", str(runs), "--run-missing"),
+                   "--run-missing needs --dataset: name the dataset(s) to train on, e.g. "
+                   "--dataset offbench/cartpole/dqlrnd-v0")
+    text = " ".join(run("compare", "--help").output.split())
+    assert "(needs --dataset: the datasets to train on)" in text.replace("│ ", "").replace(
+        " │", "")
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--set", "seed=5"], "seed=5 cannot be set as an option: each run's seed comes from "
+                          "--seeds (a protocol file's seeds); drop it and pass --seeds 5"),
+    (["--seeds", "0-1", "--set", "seed=0"], "drop it and pass --seeds 0"),
+    (["--set", "hidden="], "hidden must be comma-separated integers from 1 to 16384 (1 to 16 "
+                           "of them), got ''"),
+    (["--set", "hidden=64,,64"], "--set hidden=64,,64: expected comma-separated integers"),
+    (["--set", "hidden=64,"], "--set hidden=64,: expected comma-separated integers"),
+    (["--set", "rnd_hidden="], "unknown option 'rnd_hidden' for DQL"),
+    (["--eval-episodes", "100000"], "--eval-episodes must be an integer from 1 to 10000, "
+                                    "got 100000"),
+    (["--eval-episodes", "0"], "--eval-episodes must be an integer from 1 to 10000, got 0"),
+    (["--set", "eval_episodes=10001"], "--eval-episodes must be an integer from 1 to 10000"),
+])
+def test_eval_refuses_silent_options(args, named, tmp_path):
+    one_line_error(run("eval", "--algo", "dql", *args, "--out", str(tmp_path), "--quiet"), named)
+    assert not list(tmp_path.iterdir())  # refused before any run folder
+
+
+def test_an_empty_rnd_network_is_refused_with_its_bounds(tmp_path):
+    one_line_error(run("eval", "--algo", "diql", "--set", "rnd_hidden=", "--out", str(tmp_path)),
+                   "rnd_hidden must be comma-separated integers from 1 to 16384 (1 to 16 of "
+                   "them)")
+
+
+def test_list_options_shows_each_options_bounds():
+    text = " ".join(run("eval", "--algo", "dql", "--list-options").output.split())
+    for bound in ("an integer from 1 to 10000", "1 to 16 of them", "set per run by --seeds"):
+        assert bound in text.replace("│ ", "").replace(" │", ""), text
+
+
+@pytest.mark.usefixtures("without_plugins")
+def test_eval_suggests_as_sweep_does(tmp_path):
+    one_line_error(run("eval", "--algo", "DIQL", "--out", str(tmp_path)),
+                   "unknown algorithm 'DIQL'. Did you mean 'diql'?")
+    did = write_hand_built("t/cartpole/random-v0")
+    one_line_error(run("eval", "--algo", "dql", "--dataset", "t/cartpole/random",
+                       "--out", str(tmp_path)),
+                   "'t/cartpole/random' is not a dataset id (it does not end in name-vN)")
+    one_line_error(run("eval", "--algo", "dql", "--dataset", "t/cartpole/random",
+                       "--out", str(tmp_path)), f"Did you mean '{did}'?")
+    # nothing close: the plain refusal, no made-up suggestion
+    res = run("eval", "--algo", "dql", "--dataset", "zz", "--out", str(tmp_path))
+    one_line_error(res, "'zz' is not a dataset id")
+    assert "Did you mean" not in res.output
+    # the same suggestions in sweep
+    path = tmp_path / "protocol.toml"
+    path.write_text(PROTOCOL)
+    one_line_error(run("sweep", "--protocol", str(path), "--algos", "DIQL", "--dry-run"),
+                   "Did you mean 'diql'?")
+
+
+def _protocol(tmp_path: Path) -> str:
+    path = tmp_path / "protocol.toml"
+    path.write_text(PROTOCOL)
+    return str(path)
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--set", "seed=5"], "seed=5 cannot be set as an option"),
+    (["--set", "hidden="], "hidden must be comma-separated integers from 1 to 16384"),
+    (["--set", "eval_episodes=100000"], "--eval-episodes must be an integer from 1 to 10000"),
+    (["--set", "lr=abc"], "--set lr=abc: expected a float like 0.0003"),
+    (["--algos", ""], "--algos '' names nothing; give at least one, or leave --algos out"),
+    (["--datasets", ","], "--datasets ',' names nothing"),
+    (["--seeds", ""], "--seeds '': use a range like 0-4"),
+])
+def test_sweep_refuses_bad_options_before_any_cell(tmp_path, args, named):
+    path = _protocol(tmp_path)
+    one_line_error(run("sweep", "--protocol", path, *args, "--dry-run"), named)
+    one_line_error(run("sweep", "--protocol", path, *args, "--no-tables", "--quiet"), named)
+    assert not (tmp_path / "runs").exists()  # nothing trained
+
+
+def test_a_protocol_files_seed_setting_is_refused(tmp_path):
+    path = tmp_path / "protocol.toml"
+    path.write_text(PROTOCOL + "seed = 3\n")
+    one_line_error(run("sweep", "--protocol", str(path), "--dry-run"),
+                   "seed=3 cannot be set as an option")
+
+
+def test_collect_refuses_a_discrete_observation_env():
+    res = run("collect", "--env", "FrozenLake-v1", "--id", "t/frozen/random-v0", "--steps", "50")
+    one_line_error(res, "FrozenLake-v1 has observation space Discrete(16), a state index; "
+                        "offbench collects Box observations only")
+    one_line_error(res, "(gymnasium.wrappers.FlattenObservation does)")
+    assert not store.exists("t/frozen/random-v0")
