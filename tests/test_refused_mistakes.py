@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
+import offbench
 from offbench.data import store
+from offbench.errors import InvalidInputError
 from tests._cli import one_line_error, run
 from tests._data_fixtures import write_hand_built
 from tests._report_fixtures import DS, make_board
@@ -54,7 +56,8 @@ def test_compare_run_missing_needs_a_dataset_and_the_help_says_so(runs):
 
 @pytest.mark.parametrize("args, named", [
     (["--set", "seed=5"], "seed=5 cannot be set as an option: each run's seed comes from "
-                          "--seeds (a protocol file's seeds); drop it and pass --seeds 5"),
+                          "--seeds (seeds= in Python, seeds in a protocol file); drop it and "
+                          "pass --seeds 5"),
     (["--seeds", "0-1", "--set", "seed=0"], "drop it and pass --seeds 0"),
     (["--set", "hidden="], "hidden must be comma-separated integers from 1 to 16384 (1 to 16 "
                            "of them), got ''"),
@@ -131,6 +134,11 @@ def test_a_protocol_files_seed_setting_is_refused(tmp_path):
     path.write_text(PROTOCOL + "seed = 3\n")
     one_line_error(run("sweep", "--protocol", str(path), "--dry-run"),
                    "seed=3 cannot be set as an option")
+
+
+def test_the_python_api_refuses_a_seed_option(tmp_path):
+    with pytest.raises(InvalidInputError, match="seed=3 cannot be set as an option"):
+        offbench.fit("dql", seeds=[0], seed=3, out=tmp_path)
 
 
 def test_collect_refuses_a_discrete_observation_env():

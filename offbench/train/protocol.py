@@ -55,7 +55,7 @@ class RunProtocol:
             seed = overrides["seed"]
             raise InvalidInputError(
                 f"seed={seed} cannot be set as an option: each run's seed comes from --seeds "
-                f"(a protocol file's seeds); drop it and pass --seeds {seed}")
+                f"(seeds= in Python, seeds in a protocol file); drop it and pass --seeds {seed}")
         agent, mine, text = {}, {}, {}
         for key, value in (overrides or {}).items():
             target = mine if key in _FLAGS else text if key in _TEXT_FLAGS else agent
