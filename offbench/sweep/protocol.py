@@ -172,8 +172,7 @@ def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None,
 def _check_values(proto: SweepProtocol, where: _Where) -> None:
     """Every cell's settings parsed as its run will parse them (an ``lr = "x"`` is this
     file's mistake, one line now, not a failed cell after the sweep has started)."""
-    from offbench.agents import get_algo, make_config
-    from offbench.train.protocol import RunProtocol
+    from offbench.train.protocol import resolve_options
 
     seen = set()
     for cell in cells_of(proto):
@@ -182,8 +181,7 @@ def _check_values(proto: SweepProtocol, where: _Where) -> None:
             continue
         seen.add(key)
         try:
-            run_protocol, agent_over = RunProtocol.split(cell.settings)
-            run_protocol.apply_to(make_config(get_algo(cell.algo), agent_over))
+            resolve_options(cell.algo, cell.settings)
         except InvalidInputError as exc:
             raise where.error(f"settings of {cell.algo}", str(exc)) from None
 
