@@ -56,7 +56,7 @@ datasets_app = typer.Typer(
 app.add_typer(datasets_app, name="datasets")
 
 # Each module adds its commands to `app` / `datasets_app` on import.
-for _name in ("collect", "datasets", "mirror", "eval", "report", "sweep"):
+for _name in ("collect", "datasets", "mirror", "eval", "report", "sweep", "submit"):
     importlib.import_module(f"offbench.cli.{_name}")
 
 

@@ -62,7 +62,7 @@ def sweep_cmd(
     """
     from offbench.cli.eval import parse_sets
     from offbench.sweep import driver
-    from offbench.sweep.protocol import cells_of, load_protocol
+    from offbench.sweep.protocol import load_protocol
     from offbench.train import parse_seeds
     from offbench.train.loggers import resolve_loggers
 
@@ -75,7 +75,8 @@ def sweep_cmd(
         "algos": _csv(algos), "datasets": _csv(datasets),
         "seeds": parse_seeds(seeds) if seeds else None, "num_updates": steps,
         "sets": parse_sets(set_ or [])})
-    states = driver.plan(cells_of(proto), proto.runs)
+    cells = _checked_cells(proto, no_tables)
+    states = driver.plan(cells, proto.runs)
     if dry_run:
         _show_plan(driver.estimate(states, proto.runs, _slots(backend, workers)), json_out)
         return
@@ -96,6 +97,19 @@ def sweep_cmd(
         fail(f"{failed} cell(s) failed after {first['attempts']} attempts, e.g. "
              f"{first['key']}: {first['error']}; fix it and rerun the same command "
              "(finished cells are kept)", code=1)
+
+
+def _checked_cells(proto, no_tables: bool) -> list:
+    """The cells, once nothing they would train can be refused later: not into the
+    committed runs unless the committed protocol, not beside runs of another protocol."""
+    from offbench.report.submit import check_committed_sweep, check_sweep_like_for_like
+    from offbench.sweep.protocol import cells_of
+
+    check_committed_sweep(proto)
+    cells = cells_of(proto)
+    if not no_tables:
+        check_sweep_like_for_like(proto, cells)
+    return cells
 
 
 def _slots(backend: str, workers: int | None) -> int:

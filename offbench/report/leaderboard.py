@@ -272,6 +272,7 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
         f"- throughput: {doc['throughput']}",
         *([f"- MIXED PROTOCOLS (built with --allow-mixed, not like for like): "
            f"{doc['mixed_protocols']}"] if doc.get("mixed_protocols") else []),
+        *label_lines(doc),
         *grid_lines(doc, out),
         "",
         f"Scores are the final {unit}.",
@@ -426,6 +427,8 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
         "protocol is that file); only the tables: `offbench leaderboard build "
         "--runs <its runs folder> --out <this folder>`.",
         "",
+        *[f"Submission: {x}" for x in _unique(d.get("label") for d in docs)],
+        *([""] if any(d.get("label") for d in docs) else []),
     ]
     header = ["algorithm"] + [
         f"[{d['dataset']['dataset_id']}]({table_file(Path(), d['dataset']['dataset_id'], 'md')})"
@@ -471,12 +474,20 @@ def read_docs(out: Path) -> list[dict[str, Any]]:
 MAX_WINDOW = 10_000  # evaluations; a curve longer than this is not a leaderboard's
 
 
+def label_lines(doc: dict[str, Any]) -> list[str]:
+    """A submission's label (``offbench submit``: which method, on how many of the
+    protocol's datasets and seeds); tables without one (the committed) have no line."""
+    return [f"- submission: {doc['label']}"] if doc.get("label") else []
+
+
 def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: int, reps: int,
-                  seed: int, mixed: str | None = None) -> list[str]:
+                  seed: int, mixed: str | None = None, label: str | None = None) -> list[str]:
     """One dataset's .json/.csv/.md (and .png) files; returns their names."""
     from offbench.report import curves as curve_mod
 
     doc = dataset_doc(index, did, out, reps, seed, mixed=mixed, window=window)
+    if label:
+        doc["label"] = label
     files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc, out)}
     if curves:
         files["png"] = curve_mod.plot_dataset(index, did, window=window, reps=min(reps, 1000),
@@ -510,8 +521,10 @@ def build_leaderboards(
     curves: bool = True,
     lookup: bool = True,
     allow_mixed: bool = False,
+    label: str | None = None,
 ) -> dict[str, Any]:
     """Rebuild the leaderboard files of ``datasets`` (default: every dataset with runs).
+    ``label``: a submission's, said in each table and the README (``offbench submit``).
 
     ``out`` defaults to ``<runs>/leaderboard`` (never into a committed leaderboard: see
     :mod:`offbench.report.folders`). The README is rebuilt from every per-dataset JSON in
@@ -538,7 +551,7 @@ def build_leaderboards(
         for did in todo:
             if did in index.datasets_info:
                 written += write_dataset(index, did, out, curves, window, reps, seed,
-                                         mixed.get(did))
+                                         mixed.get(did), label)
         extra = []
         # Every Q-error table (the committed gridworld-qerror.md matches the pattern too).
         tables = sorted(p.name for p in out.glob(f"*{QERROR_SUFFIX}.md"))

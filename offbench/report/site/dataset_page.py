@@ -97,6 +97,8 @@ def header_items(doc: dict[str, Any], card: str | None) -> list[tuple[str, str]]
     if doc.get("mixed_protocols"):
         items.append(("MIXED PROTOCOLS", esc(f"built with --allow-mixed, not like for like: "
                                              f"{doc['mixed_protocols']}")))
+    if doc.get("label"):
+        items.append(("submission", esc(doc["label"])))
     for line in grid_lines(doc, None)[:1]:  # the facts; the pictures are on the card
         items.append(("grid world", esc(line.removeprefix("- "))))
     if card:

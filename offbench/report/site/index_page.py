@@ -129,6 +129,8 @@ def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps:
         "(normalized score, raw return where a dataset has no reference scores). Click a "
         "column header to sort; click a dataset for its table, curves and runs.</p>\n",
         f'<p class="note">{esc(STATS_NOTE.format(reps=reps, seed=seed))}</p>\n',
+        "".join(f'<p class="submission">Submission: {esc(x)}</p>\n'
+                for x in sorted({d["label"] for d in docs if d.get("label")})),
         '<p class="filters">', _select("env", "environment", envs),
         _select("quality", "quality level", levels), "</p>\n",
         table("results", RESULT_HEADERS, result_rows(docs)),
