@@ -50,9 +50,10 @@ def submit_cmd(
     """
     from offbench.cli.eval import parse_sets
     from offbench.cli.sweep import _csv, _slots
-    from offbench.report.runs_index import scan_runs
     from offbench.report.submit import build_board, copy_baselines, plan_submission
     from offbench.sweep import driver
+    from offbench.sweep.costs import estimate
+    from offbench.sweep.local import LocalBackend
     from offbench.train import parse_seeds
 
     if workers is not None and workers < 1:
@@ -60,7 +61,9 @@ def submit_cmd(
     sub = plan_submission(algo, protocol, out, _csv(datasets),
                           parse_seeds(seeds) if seeds else None, updates, parse_sets(set_ or []))
     states = driver.plan(list(sub.cells), sub.runs)
-    plan = driver.estimate(states, sub.runs, _slots("local", workers))
+    slots = _slots("local", workers)
+    plan = estimate(states, sub.runs, slots, lambda: LocalBackend(slots),
+                    records=[{**r.summary, **r.protocol} for r in sub.baselines.runs])
     if not json_out:
         console.print(Text(f"submit {sub.label}"))
         console.print(Text(_plan_line(plan)))
@@ -74,7 +77,7 @@ def submit_cmd(
         first = next(c for c in result["cells"] if c["status"] == "failed")
         fail(f"{failed} cell(s) failed, e.g. {first['key']}: {first['error']}; fix it and "
              "rerun the same command (finished cells are kept)", code=1)
-    copy_baselines(sub, scan_runs(sub.protocol.runs))
+    copy_baselines(sub, sub.baselines)
     board = build_board(sub)
     if json_out:
         print_json({"label": sub.label, "estimate": plan, "sweep": result, "board": board})

@@ -78,7 +78,11 @@ def sweep_cmd(
     cells = _checked_cells(proto, no_tables)
     states = driver.plan(cells, proto.runs)
     if dry_run:
-        _show_plan(driver.estimate(states, proto.runs, _slots(backend, workers)), json_out)
+        from offbench.sweep.costs import estimate
+
+        slots = _slots(backend, workers)
+        _show_plan(estimate(states, proto.runs, slots, lambda: _backend("local", slots, None)),
+                   json_out)
         return
     from offbench.sweep.view import SweepView
 

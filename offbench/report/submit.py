@@ -52,6 +52,7 @@ class Submission:
     seeds: tuple[int, ...]
     updates: int | None  # an explicit budget override: the board is not like for like
     cells: tuple[Cell, ...]
+    baselines: RunIndex = dataclasses.field(repr=False, compare=False)  # read once
 
     @property
     def runs(self) -> Path:
@@ -108,8 +109,8 @@ def plan_submission(algo: str, protocol: str | Path, out: str | Path | None = No
     if any(c.grid for c in cells):
         raise InvalidInputError(f"{base.path} sweeps a grid of settings; a submission "
                                 "trains one setting per dataset (pass a protocol without a grid)")
-    sub = Submission(algo, base, target, picked, chosen, updates, cells)
-    check_like_baselines(sub, scan_runs(base.runs))
+    sub = Submission(algo, base, target, picked, chosen, updates, cells, scan_runs(base.runs))
+    check_like_baselines(sub, sub.baselines)
     return sub
 
 

@@ -1,5 +1,5 @@
 """The sweep driver: which cells still have work, handing them to a backend, retries,
-writing results back, and the plan a ``--dry-run`` prints.
+writing results back (the plan a ``--dry-run`` prints and its estimate: :mod:`costs`).
 
 Only the driver touches the runs folder. A cell whose runs are all complete is skipped;
 one with checkpoints is resumed from them (the files are shipped with the task); a cell
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from offbench.sweep.backend import Backend, Event
-from offbench.sweep.cells import Cell, Task, seed_text, standing, write_back
+from offbench.sweep.cells import Cell, Task, standing, write_back
 
 
 @dataclasses.dataclass
@@ -144,65 +144,3 @@ def report(states: list[CellState], runs: str | Path, wall_s: float,
             "seed_updates_per_s": round(trained / wall_s, 1) if wall_s > 0 and trained else None,
             "worker_startup_s": [round(x, 3) for x in startup_s or []],
             "nothing_to_do": counts["complete"] == len(states)}
-
-
-# ---- the plan of a dry run: seed-updates and wall time from measured rates ------------
-
-CALIBRATION_UPDATES = 200
-
-
-def measured_rates(runs: str | Path, algos: list[str]) -> dict[str, float]:
-    """Per algorithm, seed-updates per wall second (training + evaluation) of its
-    complete runs under ``runs`` (any dataset), as their summaries recorded them."""
-    import json
-
-    from offbench.train.runs import SUMMARY
-
-    rates: dict[str, list[float]] = {}
-    for path in Path(runs).glob(f"**/seed*/{SUMMARY}"):
-        try:
-            s = json.loads(path.read_text())
-            rate = s["num_updates"] * s.get("stacked_seeds", 1) / s["wall_time_s"]
-        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
-            continue
-        if s.get("algo") in algos:
-            rates.setdefault(s["algo"], []).append(rate)
-    return {a: sum(r) / len(r) for a, r in rates.items()}
-
-
-def calibrate(cell: Cell) -> float:
-    """Seed-updates per wall second of a short run of ``cell`` in a temp folder."""
-    import tempfile
-
-    from offbench.train.seeds import run_seeds
-
-    n = min(CALIBRATION_UPDATES, cell.num_updates)
-    settings = {**cell.settings, "num_updates": n, "eval_every": n,
-                "log_every": min(n, cell.settings.get("log_every", 100))}
-    with tempfile.TemporaryDirectory(prefix="offbench-calibrate-") as tmp:
-        t0 = time.perf_counter()
-        run_seeds(cell.algo, cell.dataset, list(cell.seeds), tmp, settings, quiet=True,
-                  workers=1)
-        return n * len(cell.seeds) / (time.perf_counter() - t0)
-
-
-def estimate(states: list[CellState], runs: str | Path, slots: int) -> dict[str, Any]:
-    """The dry run's plan: cells, seed-updates, and a wall time from measured rates
-    (complete runs' summaries, else a short calibration run per algorithm)."""
-    todo = [s for s in states if s.status == "queued"]
-    algos = sorted({s.cell.algo for s in todo})
-    rates = measured_rates(runs, algos)
-    sources = {a: "complete runs' summaries" for a in rates}
-    for algo in algos:
-        if algo not in rates:
-            rates[algo] = calibrate(next(s.cell for s in todo if s.cell.algo == algo))
-            sources[algo] = f"calibration run ({CALIBRATION_UPDATES} updates)"
-    seconds = sum(s.seed_updates / rates[s.cell.algo] for s in todo)
-    return {
-        "cells": [{**s.row(), "seeds_text": seed_text(s.cell.seeds)} for s in states],
-        "cells_to_run": len(todo), "cells_complete": len(states) - len(todo),
-        "seed_updates": sum(s.seed_updates for s in todo), "workers": slots,
-        "rates": {a: {"seed_updates_per_s": round(rates[a], 1), "source": sources[a]}
-                  for a in algos},
-        "estimated_wall_s": round(seconds / max(1, min(slots, len(todo) or 1)), 1),
-    }
