@@ -49,11 +49,9 @@ def submit_cmd(
     Example: offbench submit --algo ddqn --datasets offbench/cartpole/random-v0 --seeds 0-1
     """
     from offbench.cli.eval import parse_sets
-    from offbench.cli.sweep import _csv, _slots
+    from offbench.cli.sweep import _csv, _estimate, _slots
     from offbench.report.submit import build_board, copy_baselines, plan_submission
     from offbench.sweep import driver
-    from offbench.sweep.costs import estimate
-    from offbench.sweep.local import LocalBackend
     from offbench.train import parse_seeds
 
     if workers is not None and workers < 1:
@@ -61,9 +59,8 @@ def submit_cmd(
     sub = plan_submission(algo, protocol, out, _csv(datasets),
                           parse_seeds(seeds) if seeds else None, updates, parse_sets(set_ or []))
     states = driver.plan(list(sub.cells), sub.runs)
-    slots = _slots("local", workers)
-    plan = estimate(states, sub.runs, slots, lambda: LocalBackend(slots),
-                    records=[{**r.summary, **r.protocol} for r in sub.baselines.runs])
+    plan = _estimate(states, sub.runs, _slots("local", workers),
+                     [{**r.summary, **r.protocol} for r in sub.baselines.runs])
     if not json_out:
         console.print(Text(f"submit {sub.label}"))
         console.print(Text(_plan_line(plan)))

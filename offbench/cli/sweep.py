@@ -78,11 +78,7 @@ def sweep_cmd(
     cells = _checked_cells(proto, no_tables)
     states = driver.plan(cells, proto.runs)
     if dry_run:
-        from offbench.sweep.costs import estimate
-
-        slots = _slots(backend, workers)
-        _show_plan(estimate(states, proto.runs, slots, lambda: _backend("local", slots, None)),
-                   json_out)
+        _show_plan(_estimate(states, proto.runs, _slots(backend, workers)), json_out)
         return
     from offbench.sweep.view import SweepView
 
@@ -114,6 +110,13 @@ def _checked_cells(proto, no_tables: bool) -> list:
     if not no_tables:
         check_sweep_like_for_like(proto, cells)
     return cells
+
+
+def _estimate(states, runs, slots: int, records: list | None = None) -> dict[str, Any]:
+    """The plan with its wall time, calibrated on local workers (``costs``)."""
+    from offbench.sweep.costs import estimate
+
+    return estimate(states, runs, slots, lambda: _backend("local", slots, None), records)
 
 
 def _slots(backend: str, workers: int | None) -> int:

@@ -247,8 +247,7 @@ def check_committed_sweep(proto: SweepProtocol) -> None:
                and any(c.settings.get(k) != theirs.get((c.algo, c.dataset), {}).get(k)
                        for c in cells_of(proto) if c.algo in base.algos)]
     what = (f"--algos {other[0]}" if other else f"--seeds {seed_text(seeds)}" if seeds
-            else f"{'--steps' if changed[0] == 'num_updates' else '--set ' + changed[0]}"
-            if changed else None)
+            else _flag(changed[0], proto.forced[changed[0]]) if changed else None)
     if what is None:
         return
     algo = other[0] if other else "NAME"
@@ -257,6 +256,10 @@ def check_committed_sweep(proto: SweepProtocol) -> None:
         f"does not define into the committed {proto.runs}; train a new method beside the "
         f"committed baselines in your own folder with `offbench submit --algo {algo}` "
         "(or copy the protocol file, with its own runs =, for a sweep of your own)")
+
+
+def _flag(key: str, value: Any) -> str:
+    return f"--steps {value}" if key == "num_updates" else f"--set {key}={value}"
 
 
 def check_sweep_like_for_like(proto: SweepProtocol, cells: list[Cell]) -> None:
