@@ -103,11 +103,12 @@ def test_submit_is_like_for_like_and_refuses_another_protocol(tmp_path):
     doc = json.loads(res.stdout[res.stdout.index("{"):])
     assert doc["label"].startswith(f"{NEW}: 1 of 1 datasets, seeds 0 (protocol ")
     assert doc["estimate"]["estimated_wall_s"] > 0 and doc["estimate"]["calibration"]
-    table = json.loads(next((board / "leaderboard").glob("*.json")).read_text())
+    stem = board / "leaderboard" / GRID_DS.replace("/", "__")
+    table = json.loads(stem.with_name(stem.name + ".json").read_text())
     rows = {r["algo"]: r for r in table["rows"]}
     assert rows[NEW]["seeds"] == [0] and rows["dql"]["seeds"] == [0, 1]
     assert rows[NEW]["final"]["per_seed"][0] == rows["dql"]["final"]["per_seed"][0]
-    md = next((board / "leaderboard").glob("*.md")).read_text()
+    md = stem.with_name(stem.name + ".md").read_text()
     assert f"- submission: {NEW}: 1 of 1 datasets, seeds 0" in md and "MIXED" not in md
     assert tree_hash(proto) == before  # the baselines were only read
     path.write_text(TINY.format(committed="true", ds=GRID_DS, n=60))
@@ -118,8 +119,8 @@ def test_submit_is_like_for_like_and_refuses_another_protocol(tmp_path):
                    "is the committed protocol: a sweep with --steps 80 would train")
     # the file's own budget changed, its runs not deleted: the tables could not be built
     path.write_text(TINY.format(committed="false", ds=GRID_DS, n=60))
-    one_line_error(run("sweep", "--protocol", str(path), "--seeds", "0-2", "--quiet"),
-                   f"sweep refuses {GRID_DS} in")
+    one_line_error(run("sweep", "--protocol", str(path), "--algos", "bc", "--quiet"),
+                   f"sweep refuses {GRID_DS} in {proto / 'runs'}: bc would train with 60 updates")
     assert tree_hash(proto / "runs") == runs_before  # refused before any cell
 
 

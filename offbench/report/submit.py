@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from offbench.data import catalog_entries
 from offbench.errors import BadProtocolError, InvalidInputError, did_you_mean
 from offbench.fs import atomic_write, make_dirs
 from offbench.report.folders import MARKER, committed_root
@@ -224,8 +225,9 @@ def build_board(sub: Submission) -> dict[str, Any]:
     built = build_leaderboards(sub.runs, sub.tables, datasets=list(sub.datasets),
                                window=sub.protocol.window, label=sub.label,
                                allow_mixed=sub.updates is not None)
+    standard = catalog_entries()  # a card is made for a standard dataset only
     site = build_site(sub.runs, sub.tables, window=sub.protocol.window,
-                      cards=list(sub.datasets))
+                      cards=[d for d in sub.datasets if d in standard])
     return {"out": built["out"], "written": len(built["written"]),
             "excluded": built["excluded"], "site": site["index"], "label": sub.label}
 
