@@ -80,7 +80,7 @@ def sweep_cmd(
     """
     from offbench.cli.eval import parse_sets
     from offbench.sweep import driver
-    from offbench.sweep.protocol import cells_of, load_protocol
+    from offbench.sweep.protocol import load_protocol
     from offbench.train import parse_seeds
     from offbench.train.loggers import resolve_loggers
 
@@ -93,11 +93,12 @@ def sweep_cmd(
         "algos": _csv(algos), "datasets": _csv(datasets, "--datasets"),
         "seeds": parse_seeds(seeds) if seeds is not None else None, "num_updates": steps,
         "sets": parse_sets(set_ or [])}, allow_import=allow_import)
+    cells = _checked_cells(proto, no_tables)  # refusals first: nothing written before them
     if not no_tables:
         _check_tables_folder(proto, dry_run)
-    states = driver.plan(cells_of(proto), proto.runs)
+    states = driver.plan(cells, proto.runs)
     if dry_run:
-        _show_plan(driver.estimate(states, proto.runs, _slots(backend, workers)), json_out)
+        _show_plan(_estimate(states, proto.runs, _slots(backend, workers)), json_out)
         return
     from offbench.sweep.view import SweepView
 
@@ -120,6 +121,26 @@ def sweep_cmd(
         fail(f"{failed} cell(s) failed after {first['attempts']} attempts, e.g. "
              f"{first['key']}: {first['error']}; fix it and rerun the same command "
              "(finished cells are kept)", code=1)
+
+
+def _checked_cells(proto, no_tables: bool) -> list:
+    """The cells, once nothing they would train can be refused later: not into the
+    committed runs unless the committed protocol, not beside runs of another protocol."""
+    from offbench.report.submit import check_committed_sweep, check_sweep_like_for_like
+    from offbench.sweep.protocol import cells_of
+
+    check_committed_sweep(proto)
+    cells = cells_of(proto)
+    if not no_tables:
+        check_sweep_like_for_like(proto, cells)
+    return cells
+
+
+def _estimate(states, runs, slots: int, records: list | None = None) -> dict[str, Any]:
+    """The plan with its wall time, calibrated on local workers (``costs``)."""
+    from offbench.sweep.costs import estimate
+
+    return estimate(states, runs, slots, lambda: _backend("local", slots, None), records)
 
 
 def _slots(backend: str, workers: int | None) -> int:

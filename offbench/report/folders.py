@@ -122,7 +122,8 @@ def claim_folder(out: str | Path, keep: Iterable[str | Path] = (), flag: str = "
     """:func:`check_owned`, then make ``out`` and mark it as offbench's."""
     check_owned(out, keep, flag)
     out = make_dirs(out)
-    if not (out / OWNED).is_file():
+    # the committed leaderboard is known by its own marker; it is never re-marked
+    if not (out / OWNED).is_file() and not (out / MARKER).is_file():
         atomic_write(out / OWNED, OWNED_TEXT)
     return out
 

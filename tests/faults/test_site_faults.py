@@ -215,7 +215,9 @@ def test_leaderboard_build_writes_where_offbench_may(tmp_path):
         res = run("leaderboard", "build", "--runs", str(rs), "--out", str(out),
                   "--no-curves", "--no-site", "--reps", "100")
         assert res.exit_code == 0, res.output
-        assert (out / OWNED).is_file() and (out / "README.md").read_text() != "old tables\n"
+        assert (out / "README.md").read_text() != "old tables\n"
+        # the committed folder keeps its own marker only (no new file in the checkout)
+        assert (out / OWNED).is_file() != (out == committed)
 
 
 TABLES_PROTOCOL = """\
