@@ -46,6 +46,7 @@ nav:
   - Getting started: getting-started.md
   - Datasets and format: datasets.md
   - Agents and writing a method: agents.md
+  - A new method on the leaderboard: submit.md
   - Runs: runs.md
   - Sweeps and scaling: sweeps.md
   - Reports and the leaderboard site: reports.md

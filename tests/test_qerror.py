@@ -92,7 +92,7 @@ def test_qerror_tiny_budget_is_finite_and_in_out_add_up(tmp_path):
         run_qerror(["dql"], [0], dataset_id=did, runs_dir=runs, out=out, overrides=dql_only)
     from offbench.report.compare import run_missing
 
-    run_missing(runs, ["dql"], [did], [0], dql_only)
+    run_missing(runs, ["dql", "diql"], [did], [0], dql_only)  # diql seed 0 is complete
     assert summary.stat().st_mtime_ns == stamp and not ckpt.exists()
 
 

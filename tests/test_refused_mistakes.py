@@ -59,8 +59,8 @@ def test_compare_run_missing_needs_a_dataset_and_the_help_says_so(runs):
                           "--seeds (seeds= in Python, seeds in a protocol file); drop it and "
                           "pass --seeds 5"),
     (["--seeds", "0-1", "--set", "seed=0"], "drop it and pass --seeds 0"),
-    (["--set", "hidden="], "hidden must be comma-separated integers from 1 to 16384 (1 to 16 "
-                           "of them), got ''"),
+    (["--set", "hidden="], "--set hidden= is empty: give comma-separated integers like "
+                           "256,256, or --set hidden=none for no layers"),
     (["--set", "hidden=64,,64"], "--set hidden=64,,64: expected comma-separated integers"),
     (["--set", "hidden=64,"], "--set hidden=64,: expected comma-separated integers"),
     (["--set", "rnd_hidden="], "unknown option 'rnd_hidden' for DQL"),
@@ -74,15 +74,20 @@ def test_eval_refuses_silent_options(args, named, tmp_path):
     assert not list(tmp_path.iterdir())  # refused before any run folder
 
 
-def test_an_empty_rnd_network_is_refused_with_its_bounds(tmp_path):
+def test_an_empty_width_list_is_refused_and_none_asks_for_no_layers(tmp_path):
     one_line_error(run("eval", "--algo", "diql", "--set", "rnd_hidden=", "--out", str(tmp_path)),
-                   "rnd_hidden must be comma-separated integers from 1 to 16384 (1 to 16 of "
-                   "them)")
+                   "--set rnd_hidden= is empty: give comma-separated integers like")
+    # a linear network (the by-hand loss tests use one) is asked for by name
+    from offbench.agents import get_algo, make_config
+
+    config = make_config(get_algo("diql"), {"hidden": "none", "rnd_hidden": "NONE"})
+    assert config.hidden == () and config.rnd_hidden == ()
+    assert make_config(get_algo("dql"), {"hidden": ()}).hidden == ()
 
 
 def test_list_options_shows_each_options_bounds():
     text = " ".join(run("eval", "--algo", "dql", "--list-options").output.split())
-    for bound in ("an integer from 1 to 10000", "1 to 16 of them", "set per run by --seeds"):
+    for bound in ("an integer from 1 to 10000", "at most 16", "set per run by --seeds"):
         assert bound in text.replace("│ ", "").replace(" │", ""), text
 
 
@@ -115,7 +120,7 @@ def _protocol(tmp_path: Path) -> str:
 
 @pytest.mark.parametrize("args, named", [
     (["--set", "seed=5"], "seed=5 cannot be set as an option"),
-    (["--set", "hidden="], "hidden must be comma-separated integers from 1 to 16384"),
+    (["--set", "hidden="], "--set hidden= is empty"),
     (["--set", "eval_episodes=100000"], "--eval-episodes must be an integer from 1 to 10000"),
     (["--set", "lr=abc"], "--set lr=abc: expected a float like 0.0003"),
     (["--algos", ""], "--algos '' names nothing; give at least one, or leave --algos out"),

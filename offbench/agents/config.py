@@ -85,7 +85,7 @@ class AgentConfig:
     lr: float = option(3e-4, "Adam learning rate for every network (IQL/CQL papers: 3e-4)",
                        lo=0.0)
     hidden: tuple[int, ...] = option((256, 256), "MLP hidden widths, e.g. 256,256 (IQL: 2x256)",
-                                     lo=1, hi=MAX_WIDTH, min_len=1, max_len=MAX_LAYERS)
+                                     lo=1, hi=MAX_WIDTH, max_len=MAX_LAYERS)
     num_updates: int = option(5000, "gradient updates to run (what --steps sets)", lo=1)
     eval_every: int = option(1000, "evaluate (and checkpoint) every this many updates", lo=1)
     eval_episodes: int = option(10, "greedy episodes per evaluation, run as one vector env",
@@ -297,6 +297,10 @@ def _default(f: dataclasses.Field) -> Any:
 
 def _parse(name: str, text: str, default: Any) -> Any:
     text = text.strip()
+    if isinstance(default, tuple) and not text:
+        raise InvalidInputError(
+            f"--set {name}= is empty: give comma-separated integers like "
+            f"{','.join(map(str, default))}, or --set {name}=none for no layers")
     try:
         if isinstance(default, bool):
             low = text.lower()
@@ -310,8 +314,9 @@ def _parse(name: str, text: str, default: Any) -> Any:
         if isinstance(default, float):
             return float(text)
         if isinstance(default, tuple):
-            # An empty entry (64,,64 or a trailing comma) is a typo, not a missing layer.
-            return tuple(int(x) for x in text.split(",")) if text else ()
+            # An empty value or entry (hidden=, 64,,64, a trailing comma) is a typo, not a
+            # missing layer: no layers at all (a linear network) is asked for by name.
+            return () if text.lower() == "none" else tuple(int(x) for x in text.split(","))
     except ValueError:
         if isinstance(default, tuple):
             like = "comma-separated integers like " + ",".join(map(str, default))

@@ -69,7 +69,7 @@ class DIQLConfig(AgentConfig):
                               lo=0, hi=MAX_PRETRAIN)
     rnd_hidden: tuple[int, ...] = option(
         (128, 128), "RND networks' hidden widths (smaller than Q's: it only ranks distances)",
-        lo=1, hi=MAX_WIDTH, min_len=1, max_len=MAX_LAYERS,
+        lo=1, hi=MAX_WIDTH, max_len=MAX_LAYERS,
     )
     rnd_out: int = option(32, "RND embedding size", lo=1, hi=MAX_WIDTH)
     rnd_lr: float = option(1e-3, "Adam learning rate of the RND predictor", lo=0.0)

@@ -19,7 +19,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.envs.registration import load_env_creator
 
-import offbench.envs  # noqa: F401 (registers offbench's env ids, whose kwargs are checked)
 from offbench.data.dataset import check_env_fields
 from offbench.errors import DamagedDataError
 
