@@ -10,6 +10,7 @@ writes its ``target`` (and ``update``, for a new loss); see :mod:`offbench.agent
 
 from __future__ import annotations
 
+from offbench.agents.base import Agent, Batch, NetAgent, QAgent, Transitions
 from offbench.agents.config import AgentConfig, config_class, config_options, make_config
 from offbench.agents.registry import (
     AlgoSpec,
@@ -31,11 +32,3 @@ __all__ = ["ALGOS", "Agent", "AgentConfig", "AlgoSpec", "Batch", "NetAgent", "QA
 # The built-in algorithms' names and entry points, read off their specs (for help texts).
 ALGOS: dict[str, str] = {name: spec(name).entry_point for name in builtin_names()}
 
-
-def __getattr__(name: str):
-    # The torch-using interface types load on first use, so `offbench --help` stays fast.
-    if name in ("Agent", "Batch", "NetAgent", "QAgent", "Transitions"):
-        from offbench.agents import base
-
-        return getattr(base, name)
-    raise AttributeError(f"module 'offbench.agents' has no attribute {name!r}")

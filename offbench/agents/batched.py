@@ -28,6 +28,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from offbench.agents.base import QAgent
+from offbench.agents.config import check_options
+from offbench.agents.registry import check_constructor, own_stackable
 from offbench.errors import InvalidInputError
 
 
@@ -37,8 +40,6 @@ def stackable(agent_cls: type) -> bool:
     The algorithm spec's rule: only a class's own ``stackable = True`` counts, since a
     subclass that rewrites ``update`` may reduce over the wrong dim.
     """
-    from offbench.agents.registry import own_stackable
-
     return own_stackable(agent_cls)
 
 
@@ -135,8 +136,6 @@ class Stack:
 
 def _check_target(agent_cls: type) -> None:
     """A QAgent subclass that keeps QAgent's update must say what it regresses towards."""
-    from offbench.agents.base import QAgent
-
     if (isinstance(agent_cls, type) and issubclass(agent_cls, QAgent)
             and agent_cls.update is QAgent.update and agent_cls.target is QAgent.target):
         raise InvalidInputError(
@@ -151,9 +150,6 @@ def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions
     An agent that cannot stack trains one seed, wrapped as a stack of one. A constructor
     offbench cannot call, or a shared option the agent would ignore, is one line.
     """
-    from offbench.agents.config import check_options
-    from offbench.agents.registry import check_constructor
-
     check_constructor(agent_cls, stacked=stackable(agent_cls))
     check_options(agent_cls, configs[0])
     _check_target(agent_cls)

@@ -12,6 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import torch
+
 from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
 
 
@@ -33,9 +35,7 @@ def option(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
 def check_device(name: str, value: str) -> None:
     """A torch device this machine has: cpu always, cuda[:N] and mps only when present."""
     if value == "cpu":
-        return  # the default needs no torch import (``offbench --help`` stays fast)
-    import torch
-
+        return
     try:
         dev = torch.device(value)
     except (RuntimeError, ValueError, TypeError):

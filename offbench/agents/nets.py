@@ -9,6 +9,7 @@ code written with ``dim=-1`` reductions runs unchanged on both.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -81,8 +82,6 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256),
 
 def frozen_copy(net: nn.Module) -> nn.Module:
     """A copy that never receives gradients: the target network Q_hat."""
-    import copy
-
     target = copy.deepcopy(net)
     for p in target.parameters():
         p.requires_grad_(False)
