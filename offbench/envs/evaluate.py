@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from offbench.envs import check_env_id  # also registers the grid world
 from offbench.errors import AgentOutputError, OffbenchError, did_you_mean
 
 # Evaluation seeds live far from collection seeds (0..) so no evaluation episode
@@ -50,8 +51,6 @@ def eval_seed(seed: int) -> int:
 
 def make_eval_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
     """A synchronous vector env (one process: no workers to fight over two cores)."""
-    from offbench.envs import check_env_id  # also registers the grid world
-
     check_env_id(env_id)  # a `module:Env` id would make Gymnasium import that module
     try:
         envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **kwargs)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gymnasium
 
+from offbench.envs.extras import require_extra
 from offbench.errors import InvalidInputError
 
 # offbench id -> (MiniGrid's id, its max_steps: MiniGrid's own episode limit, which the
@@ -26,8 +27,6 @@ MINIGRID_VARIANTS = {
 
 def make_image_env(minigrid_id: str, **kwargs) -> gymnasium.Env:
     """MiniGrid's ``minigrid_id`` seen through ``ImgObsWrapper`` (the image alone)."""
-    from offbench.envs.extras import require_extra
-
     if minigrid_id not in {m for m, _ in MINIGRID_VARIANTS.values()}:
         # Only the ids registered above: kwargs come from a dataset's env_spec, and an id
         # like ``module:Env`` would make Gymnasium import that module.
@@ -36,6 +35,7 @@ def make_image_env(minigrid_id: str, **kwargs) -> gymnasium.Env:
                                 f"({', '.join(m for m, _ in MINIGRID_VARIANTS.values())})")
 
     require_extra(minigrid_id)
-    from minigrid.wrappers import ImgObsWrapper  # importing minigrid registers its ids
+    # Importing minigrid also registers its ids.
+    from minigrid.wrappers import ImgObsWrapper  # lazy: optional extra offbench[minigrid]
 
     return ImgObsWrapper(gymnasium.make(minigrid_id, **kwargs).unwrapped)
