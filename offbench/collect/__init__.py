@@ -18,12 +18,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
 
 from offbench import fs
 from offbench.collect.options import options_of, parse_options
 from offbench.collect.recorder import EpisodeRecorder
-from offbench.envs import make_env
+from offbench.collect.refscores import reference_scores
+from offbench.data import store
+from offbench.data.hdf5 import MAX_BYTES_ENV, max_dataset_bytes
+from offbench.data.ids import parse_id
+from offbench.envs import MINIGRID_VARIANTS, make_env
 from offbench.errors import InvalidInputError, OffbenchError, UnknownIdError, did_you_mean
 
 # name -> "module:function" (Gymnasium-style entry points, imported lazily).
@@ -58,8 +63,6 @@ def get_policy(name: str) -> Callable:
 def _reference_scores(env_id: str) -> dict[str, Any]:
     """Reference scores for envs offbench documents; none (raw returns) for others,
     since a made-up expert score would make normalized scores meaningless."""
-    from offbench.collect.refscores import reference_scores
-
     try:
         return reference_scores(env_id)
     except OffbenchError:
@@ -68,9 +71,6 @@ def _reference_scores(env_id: str) -> dict[str, Any]:
 
 def check_request(steps: Any, seed: Any, dataset_id: str) -> str:
     """The canonical id, if the budget, seed and id are usable and nothing is at the id."""
-    from offbench.data import store
-    from offbench.data.ids import parse_id
-
     if not isinstance(steps, int) or isinstance(steps, bool) or steps <= 0:
         raise InvalidInputError(f"--steps must be a positive number of env steps, got {steps}")
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= MAX_SEED:
@@ -89,8 +89,6 @@ def _gib(n: float) -> str:
 def check_resources(steps: int, env, opts: Any, store_root: Path) -> None:
     """Refuse a budget whose arrays would not fit: the dataset size cap that loading
     enforces, the memory the recorder (and a replay buffer) needs, and the disk."""
-    from offbench.data.hdf5 import MAX_BYTES_ENV, max_dataset_bytes
-
     shape = env.observation_space.shape or ()
     itemsize = np.dtype(env.observation_space.dtype or np.float32).itemsize
     obs_bytes = int(np.prod(shape, dtype=np.int64)) * max(4, itemsize)
@@ -148,8 +146,6 @@ class WriteFailedError(OffbenchError):
 
 def _install(did: str, recorder: EpisodeRecorder, env, meta: dict[str, Any]) -> None:
     """Write the dataset through the store; a full disk is one line, nothing installed."""
-    from offbench.data import store
-
     arrays = recorder.arrays()
     # h5py reports each failed free of the broken file's ids (an unraisable error, and a
     # traceback through sys.excepthook); they restate the error below, so they are held
@@ -197,12 +193,9 @@ def _check_flat_space(env) -> None:
     refused, naming offbench's image-only variant where there is one; so is a Discrete
     one: its state index would be recorded, and learned from, as one number, with no
     stated encoding, and evaluation re-makes the raw env."""
-    import gymnasium
-
     space = env.observation_space
     if isinstance(space, gymnasium.spaces.Box):
         return
-    from offbench.envs import MINIGRID_VARIANTS
 
     env.close()
     if isinstance(space, gymnasium.spaces.Discrete):
@@ -237,8 +230,6 @@ def collect(
     episode (for progress bars). Returns the dataset id. Nothing is installed
     unless the whole collection finishes.
     """
-    from offbench.data import store
-
     did = check_request(steps, seed, dataset_id)
     fn = get_policy(policy)
     given = parse_options(policy, options_of(fn), options or {})

@@ -34,6 +34,9 @@ import torch
 from offbench.collect.online_dqn import DQNConfig, OnlineDQN, dql_agent, greedy
 from offbench.collect.options import PolicyOptions, require_range, takes
 from offbench.collect.recorder import EpisodeRecorder
+from offbench.collect.refscores import normalized, reference_scores
+from offbench.data.store import offbench_home
+from offbench.envs.evaluate import eval_seed, evaluate, make_eval_env
 from offbench.fs import atomic_write
 
 # Online training budget of the expert run per env (env steps), as rl-baselines3-zoo's.
@@ -101,9 +104,6 @@ def train_checkpoints(env: gym.Env, seed: int, opts: LevelOptions) -> dict[str, 
 
     Cached by recipe under the store's home, so ``expert`` and ``medium`` share one run.
     """
-    from offbench.collect.refscores import normalized, reference_scores
-    from offbench.envs.evaluate import eval_seed, evaluate, make_eval_env
-
     env_id = env.spec.id
     recipe = {"cache_format": CACHE_FORMAT, "env_id": env_id, "seed": seed,
               "train_steps": opts.train_steps, "eval_every": opts.eval_every,
@@ -155,8 +155,6 @@ def _select(run: dict[str, Any]) -> dict[str, Any]:
 
 
 def _cache_path(recipe: dict) -> Path:
-    from offbench.data.store import offbench_home
-
     key = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
     return offbench_home() / "cache" / "online_dqn" / f"{key}.pt"
 

@@ -14,6 +14,7 @@ import functools
 
 import numpy as np
 
+from offbench.envs import make_env
 from offbench.errors import OffbenchError
 
 RANDOM_EPISODES = 100
@@ -48,8 +49,6 @@ def random_return(env_id: str, episodes: int = RANDOM_EPISODES) -> float:
 
 @functools.cache
 def _random_return(env_id: str, episodes: int) -> float:
-    from offbench.envs import make_env
-
     env = make_env(env_id)
     rng = np.random.default_rng(0)
     returns = []
@@ -69,7 +68,6 @@ def expert_reference(env_id: str) -> tuple[float, str]:
     """The documented expert return of ``env_id`` and its source."""
     if env_id in EXPERT_REFERENCES:
         return EXPERT_REFERENCES[env_id]
-    from offbench.envs import make_env
 
     env = make_env(env_id)
     inner = env.unwrapped
