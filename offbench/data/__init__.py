@@ -5,17 +5,18 @@ from __future__ import annotations
 import os
 import sys
 
+from offbench.data import store
+from offbench.data.catalog import load_catalog, standard_ids
 from offbench.data.dataset import Dataset
-from offbench.data.ids import NotInstalledError
+from offbench.data.ids import NotInstalledError, parse_id
+from offbench.data.minari_io import load_minari, local_minari_ids
+from offbench.data.mirror import default_remote, fetch_index
+from offbench.data.mirror import download as fetch
 from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 
 
 def known_ids() -> list[str]:
     """Every id offbench can resolve here: installed, standard catalog, local Minari."""
-    from offbench.data import store
-    from offbench.data.catalog import standard_ids
-    from offbench.data.minari_io import local_minari_ids
-
     return sorted(set(store.installed_ids()) | set(local_minari_ids()) | set(standard_ids()))
 
 
@@ -30,9 +31,6 @@ def load_dataset(dataset_id: str, download: bool = True, remote: str | None = No
     refuses instead (``NotInstalledError``). An id outside the catalog is fetched only
     from a mirror named by ``remote`` or ``$OFFBENCH_REMOTE``.
     """
-    from offbench.data import store
-    from offbench.data.minari_io import load_minari, local_minari_ids
-
     did = parsed_id(dataset_id)
     if store.exists(did):  # installed, or damaged: either way the store's answer
         return store.load_installed(did)
@@ -52,8 +50,6 @@ def load_dataset(dataset_id: str, download: bool = True, remote: str | None = No
 
 def parsed_id(dataset_id: str) -> str:
     """The canonical id; a malformed one close to a known id names it (a missing -v0)."""
-    from offbench.data.ids import parse_id
-
     try:
         return str(parse_id(dataset_id))
     except InvalidInputError as exc:
@@ -62,10 +58,6 @@ def parsed_id(dataset_id: str) -> str:
 
 
 def _download_and_load(did: str, remote: str | None) -> Dataset:
-    from offbench.data import store
-    from offbench.data.mirror import default_remote
-    from offbench.data.mirror import download as fetch
-
     remote = remote or default_remote()
     path = fetch(did, remote=remote)
     # One line, as D4RL prints its downloads: where the bytes now live, for `du` or `rm`.
@@ -91,19 +83,12 @@ def not_installed(did: str, python: bool = False, consequence: str = "") -> NotI
 
 def catalog_entries() -> dict[str, dict]:
     """The standard catalog (id -> entry), empty while no catalog is bundled."""
-    from offbench.data.catalog import load_catalog
-
     return load_catalog()
 
 
 def dataset_rows(remote: str | None = None) -> list[dict]:
     """One row per known dataset: catalog or mirror entries merged with the local store."""
-    from offbench.data import store
-    from offbench.data.minari_io import local_minari_ids
-
     if remote is not None:
-        from offbench.data.mirror import fetch_index
-
         # Every entry checked: a damaged mirror is one line naming the bad entry.
         offered = fetch_index(remote)["datasets"]
     else:
@@ -142,8 +127,6 @@ def _offered_row(did: str, entry) -> dict:
 
 def _merge_store_row(rows: dict[str, dict], entry, std, remote: str | None) -> None:
     """The store's view of one dataset folder (installed, damaged or unreadable)."""
-    from offbench.data import store
-
     row = rows.setdefault(entry.id, {"id": entry.id, "standard": False})
     if entry.manifest is None:
         unreadable = (entry.problem or "").startswith("unreadable")

@@ -23,11 +23,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import gymnasium as gym
+import minari
 import numpy as np
+from minari.data_collector import EpisodeBuffer
+from minari.dataset.minari_dataset import DATASET_ID_RE
 
 from offbench import fs
 from offbench.data.dataset import Dataset
 from offbench.data.dataset import native_observations as native
+from offbench.data.hdf5 import max_dataset_bytes
 from offbench.data.integrity import check_dataset
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
 
@@ -80,8 +84,6 @@ def _check_files(minari_id: str) -> None:
     """Before Minari opens anything: the dataset folder holds only folders and regular
     files of sane sizes (a FIFO or a link to /dev/zero as metadata.json would hang the
     reader, a huge one fill the memory)."""
-    from offbench.data.hdf5 import max_dataset_bytes
-
     folder = minari_root().joinpath(*minari_id.split("/"))
     cap, total, stack = max_dataset_bytes(), 0, [(folder, 0)]
     while stack:
@@ -109,8 +111,6 @@ def _check_files(minari_id: str) -> None:
 def check_minari_id(minari_id: str) -> str:
     """Refuse an id Minari cannot store (its own ``(namespace/)name-vN`` rule, namespaces of
     two characters or more) or one whose segments would leave Minari's folder."""
-    from minari.dataset.minari_dataset import DATASET_ID_RE
-
     m = DATASET_ID_RE.fullmatch(minari_id) if isinstance(minari_id, str) else None
     parts = minari_id.split("/") if m else []
     if not m or m.group("version") is None or any(p in ("", ".", "..") for p in parts):
@@ -170,8 +170,6 @@ def _exists(target: str) -> OffbenchError:
 
 
 def _episode_buffers(ds: Dataset) -> list:
-    from minari.data_collector import EpisodeBuffer
-
     buffers = []
     for i, (s, e) in enumerate(zip(ds.episode_starts, ds.episode_ends, strict=True)):
         # Minari episodes carry T+1 observations: the final one is the last next_obs.
@@ -209,8 +207,6 @@ def _minari_datasets_path(path: Path) -> Iterator[None]:
 
 
 def _create(target: str, buffers: list, ds: Dataset, refs: dict) -> None:
-    import minari
-
     meta = ds.metadata
     try:
         minari.create_dataset_from_buffers(
@@ -260,8 +256,6 @@ def _move_into_place(staged: Path, root: Path, target: str) -> None:
 
 def load_minari(minari_id: str) -> Dataset:
     """Load a local Minari dataset into offbench's flat view; a damaged one is one line."""
-    import minari
-
     _check_files(minari_id)
     try:
         mds = minari.load_dataset(minari_id)

@@ -22,6 +22,7 @@ import shutil
 import stat
 from collections.abc import Iterator
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -580,8 +581,6 @@ def dataset_from_arrays(dataset_id, arrays, observation_space, action_space, met
 
 
 def package_versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {}
     for pkg in ("offbench", "numpy", "gymnasium", "h5py", "torch", "minari"):
         try:
