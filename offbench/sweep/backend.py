@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol
 
+from offbench.errors import OffbenchError
 from offbench.sweep.cells import Result, Task
 
 
@@ -48,8 +49,6 @@ class Backend(Protocol):
 def error_line(exc: BaseException) -> str:
     """A cell's failure as one line: an offbench error's message, else the exception's
     type and message (the traceback stays in the worker)."""
-    from offbench.errors import OffbenchError
-
     text = str(exc) if isinstance(exc, OffbenchError) else f"{type(exc).__name__}: {exc}"
     return " ".join(text.split()) or type(exc).__name__
 

@@ -15,8 +15,11 @@ import os
 import time
 from multiprocessing.connection import wait
 
+from offbench.errors import OffbenchError
 from offbench.sweep.backend import Event, error_line
-from offbench.sweep.cells import Task
+from offbench.sweep.cells import Task, run_cell
+from offbench.sweep.worker import apply_env, setup, task_env
+from offbench.train.seeds import available_cores
 
 _PRELOAD = ["offbench.sweep.worker"]
 
@@ -37,8 +40,6 @@ class LocalBackend:
     """``workers`` processes (default: the cores this process may use)."""
 
     def __init__(self, workers: int | None = None) -> None:
-        from offbench.train.seeds import available_cores
-
         self.slots = max(1, workers or available_cores())
         self._ctx = multiprocessing.get_context(_start_method())
         if self._ctx.get_start_method() == "forkserver":
@@ -56,8 +57,6 @@ class LocalBackend:
         return [w.ready_s for w in self._workers if w.ready_s is not None]
 
     def submit(self, task: Task) -> None:
-        from offbench.sweep.worker import task_env
-
         worker = next(w for w in self._workers if w.key is None)
         worker.key = task.cell.key
         try:
@@ -96,8 +95,6 @@ class LocalBackend:
     def _replace(self, i: int, worker: _Worker) -> list[Event]:
         """A dead worker: its cell (if any) failed; a fresh worker takes its place.
         Workers that die before they are ready are a broken set-up, not a bad cell."""
-        from offbench.errors import OffbenchError
-
         code = worker.proc.exitcode
         how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
         self._stillborn = 0 if worker.ready_s is not None else self._stillborn + 1
@@ -142,10 +139,7 @@ def _send(conn, message) -> None:
 
 def _serve(conn, wid: int) -> None:
     """A worker's life: set up once, then run cells until told to stop (or orphaned)."""
-    from offbench.sweep import worker
-    from offbench.sweep.cells import run_cell
-
-    worker.setup()
+    setup()
     _send(conn, ("ready", os.getpid(), time.time()))
     while True:
         try:
@@ -155,7 +149,7 @@ def _serve(conn, wid: int) -> None:
         if msg is None:
             return
         task, env = msg
-        worker.apply_env(env)
+        apply_env(env)
         key = task.cell.key
         _send(conn, Event("started", key, wid))
         try:

@@ -32,8 +32,13 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from offbench.errors import InvalidInputError, did_you_mean
+from offbench.agents import config_class, config_options, get_algo, is_registered
+from offbench.data import known_ids
+from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
 from offbench.fs import FileTooLargeError, NotRegularFileError, read_regular
+from offbench.sweep.cells import Cell
+from offbench.train import parse_seeds
+from offbench.train.protocol import RunProtocol, resolve_options
 
 _TOP = {"runs", "tables", "algos", "datasets", "seeds", "cell_seeds", "window", "committed",
         "settings", "algo", "group"}
@@ -83,9 +88,6 @@ class SweepProtocol:
 
 def option_names(algo: str) -> set[str]:
     """The run protocol's keys and the algorithm's options (what ``--set`` takes)."""
-    from offbench.agents import config_class, config_options, get_algo
-    from offbench.train.protocol import RunProtocol
-
     return ({f.name for f in dataclasses.fields(RunProtocol)}
             | {o["name"] for o in config_options(config_class(get_algo(algo)))})
 
@@ -172,8 +174,6 @@ def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None,
 def _check_values(proto: SweepProtocol, where: _Where) -> None:
     """Every cell's settings parsed as its run will parse them (an ``lr = "x"`` is this
     file's mistake, one line now, not a failed cell after the sweep has started)."""
-    from offbench.train.protocol import resolve_options
-
     seen = set()
     for cell in cells_of(proto):
         key = (cell.algo, repr(sorted(cell.settings.items())))
@@ -232,8 +232,6 @@ def _positive(doc: dict, key: str, where: _Where, default: int | None) -> int | 
 
 
 def _seeds(value: Any, where: _Where) -> list[int]:
-    from offbench.train import parse_seeds
-
     if isinstance(value, list) and value and all(
             isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
         return list(dict.fromkeys(value))
@@ -246,9 +244,6 @@ def _seeds(value: Any, where: _Where) -> list[int]:
 
 
 def _algos(names: list[str], where: _Where) -> list[str]:
-    from offbench.agents import get_algo
-    from offbench.errors import OffbenchError
-
     for name in names:
         try:
             get_algo(name)
@@ -260,8 +255,6 @@ def _algos(names: list[str], where: _Where) -> list[str]:
 def _file_algos(doc: dict, where: _Where, allow_import: bool) -> list[str]:
     """The file's algorithms, refused before anything is imported when one is an import
     path (a shared file must not run code on a --dry-run) and the user did not opt in."""
-    from offbench.agents import is_registered
-
     names = _list(doc, "algos", where, str)
     for name in names:
         if ":" in name and not allow_import and not is_registered(name):
@@ -273,8 +266,6 @@ def _file_algos(doc: dict, where: _Where, allow_import: bool) -> list[str]:
 
 def _check_datasets(datasets: list[str], where: _Where) -> None:
     """Known without loading: installed, in the catalog (downloaded on first use), Minari."""
-    from offbench.data import known_ids
-
     known = known_ids()
     for did in datasets:
         if did not in known:
@@ -371,8 +362,6 @@ def grid_label(settings: dict[str, Any], point: dict[str, Any]) -> str:
 def cells_of(proto: SweepProtocol) -> list:
     """Every cell of the protocol, dataset by dataset (a worker then reuses its loaded
     dataset for the next algorithm), seeds in groups of ``cell_seeds``."""
-    from offbench.sweep.cells import Cell
-
     size = proto.cell_seeds or len(proto.seeds)
     groups = [proto.seeds[i:i + size] for i in range(0, len(proto.seeds), size)]
     out = []

@@ -26,6 +26,7 @@ go with each task, as the local backend sends them.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import statistics
@@ -34,9 +35,12 @@ from typing import Any
 
 import ray
 
+from offbench.data import catalog_entries, load_dataset
 from offbench.errors import OffbenchError
 from offbench.sweep.backend import Event, error_line
-from offbench.sweep.cells import Cell, Task
+from offbench.sweep.cells import Cell, Task, has_dataset, offer_dataset, run_cell
+from offbench.sweep.worker import apply_env, setup, task_env
+from offbench.train.seeds import available_cores
 
 _PROGRESS_EVERY_S = 0.5
 
@@ -61,18 +65,14 @@ class _CellActor:
 
     def __init__(self, inbox) -> None:
         self.init_start = time.time()
-        from offbench.sweep import worker
 
-        worker.setup()
+        setup()
         self.inbox, self.ready_at = inbox, time.time()
 
     def run(self, serial: int, task: Task, env: dict[str, str], dataset: list,
             submitted: float) -> tuple:
         """(``done``, Result, timings) or (``failed``, one line, timings). ``dataset`` is
         ``[ObjectRef]``, nested so that Ray fetches it only when this actor lacks it."""
-        from offbench.sweep.cells import has_dataset, offer_dataset, run_cell
-        from offbench.sweep.worker import apply_env
-
         started = time.time()
         apply_env(env)
         self.inbox.add.remote([(serial, "started", os.getpid())])
@@ -81,8 +81,6 @@ class _CellActor:
         progress = _Progress(self.inbox, serial)
         try:
             if not has_dataset(task.cell.dataset):
-                import copy
-
                 t0 = time.perf_counter()
                 # a copy: the object store's arrays are read-only and shared by the node
                 offer_dataset(task.cell.dataset, copy.deepcopy(ray.get(dataset[0])))
@@ -152,8 +150,6 @@ class RayBackend:
     cluster's CPUs)."""
 
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
-        from offbench.sweep.worker import task_env
-
         self._env = task_env
         self._owns = _connect(address, workers)
         cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -188,8 +184,6 @@ class RayBackend:
     def _dataset_ref(self, dataset_id: str):
         """The dataset in the object store: loaded and put once per sweep."""
         if dataset_id not in self._datasets:
-            from offbench.data import catalog_entries, load_dataset
-
             t0 = time.perf_counter()
             dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
             self._datasets[dataset_id] = ray.put(dataset)
@@ -305,7 +299,6 @@ def _connect(address: str | None, workers: int | None) -> bool:
                             "`ray start`) or ray://HOST:PORT (Ray Client, port 10001)")
     if ray.is_initialized():
         return False
-    from offbench.train.seeds import available_cores
 
     kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": "ERROR"}
     if address is None:

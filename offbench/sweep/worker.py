@@ -8,6 +8,7 @@ per-process dataset cache.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 
@@ -15,6 +16,8 @@ import torch
 
 import offbench.train.loop  # noqa: F401 - imported once here, inherited by forked workers
 import offbench.train.seeds  # noqa: F401
+from offbench.sweep.cells import cache_datasets, clear_stale_scratch
+from offbench.train.loop import skip_dynamo_import
 
 _PR_SET_PDEATHSIG = 1
 # The driver's settings a cell must see (store, remote, test hooks): a worker forked from
@@ -37,9 +40,6 @@ def apply_env(env: dict[str, str]) -> None:
 
 
 def setup() -> None:
-    from offbench.sweep.cells import cache_datasets, clear_stale_scratch
-    from offbench.train.loop import skip_dynamo_import
-
     torch.set_num_threads(1)
     skip_dynamo_import()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to answer
@@ -49,8 +49,6 @@ def setup() -> None:
 
 
 def _die_with_parent() -> None:
-    import ctypes
-
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
