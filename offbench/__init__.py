@@ -19,7 +19,7 @@ _API = ("FitResult", "evaluate", "fit", "load_agent")
 
 def __getattr__(name: str):
     if name in _API:
-        from offbench import api
+        from offbench import api  # lazy: api imports torch; `import offbench` must not
 
         return getattr(api, name)
     raise AttributeError(f"module 'offbench' has no attribute {name!r}")

@@ -1,19 +1,83 @@
-"""The ``offbench`` command line: parses, calls the library, renders. No logic lives here."""
+"""The ``offbench`` command line: parses, calls the library, renders. No logic lives here.
+
+This entry module is the one place offbench imports its own modules lazily: each command's
+module (and through it torch, the trainers, the report builders) loads only when that
+command runs, so ``offbench --help`` and ``import offbench.cli`` stay fast. The modules
+themselves import at the top, as everywhere else.
+"""
 
 from __future__ import annotations
 
 import errno
 import importlib
+from typing import NamedTuple
 
+import click
 import typer
+import typer.main
 from typer.core import TyperGroup
 
 from offbench.cli._common import fail
 from offbench.errors import OffbenchError
 
 
+class _Lazy(NamedTuple):
+    modules: tuple[str, ...]  # imported, in order, before the command is built
+    summary: str  # its line in `offbench --help` (a test holds it equal to the command's)
+
+
+# Every command, in the order `offbench --help` lists them. Each module adds its commands
+# to `app` on import.
+_COMMANDS = {
+    "collect": _Lazy(("offbench.cli.collect",), "Collect a dataset with a behaviour policy; "
+                     "it becomes visible only when complete."),
+    "download": _Lazy(("offbench.cli.mirror",), "Fetch a dataset from a mirror, verify its "
+                      "sha256 and install it atomically."),
+    "eval": _Lazy(("offbench.cli.eval",), "Train offline, evaluate periodically, write one "
+                  "run directory per seed, print a table."),
+    "compare": _Lazy(("offbench.cli.report",), "Side-by-side final scores with IQM CIs, "
+                     "P(A beats B) and the CI of the difference."),
+    "qerror": _Lazy(("offbench.cli.report",), "Grid world: Q error against exact Q* and Q_bc "
+                    "per algorithm, in- and out-of-dataset (the paper's Table 1, beside its "
+                    "own numbers), with coverage and policy maps."),
+    "sweep": _Lazy(("offbench.cli.sweep",), "Train every cell (algorithm x dataset x seed "
+                   "group x grid point) a protocol file names, into its runs folder, then "
+                   "build its leaderboard and Q-error tables and the website, as "
+                   "`offbench leaderboard build` does."),
+    "submit": _Lazy(("offbench.cli.submit",), "Train a new method under a protocol file's "
+                    "settings (the committed one by default: budget, evaluation, seeds, "
+                    "per-dataset groups) into your own folder, never into leaderboards/, then "
+                    "build a leaderboard there that puts its row beside the committed "
+                    "baselines, like for like per dataset. A subset of datasets or seeds is "
+                    "allowed and said in every table."),
+    # publish (in mirror) joins the datasets group after the commands datasets defines
+    "datasets": _Lazy(("offbench.cli.datasets", "offbench.cli.mirror"),
+                      "List, inspect, verify, export and delete datasets."),
+    "leaderboard": _Lazy(("offbench.cli.report",), "Build leaderboard tables, learning curves "
+                         "and the website from recorded runs (default: runs/ into "
+                         "runs/leaderboard/), and serve the website."),
+}
+
+
 class _Group(TyperGroup):
-    """Turns a user error raised anywhere below into one line and exit code 2."""
+    """Builds a command on first use, and turns a user error raised anywhere below into
+    one line and exit code 2."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return [*_COMMANDS, *(n for n in super().list_commands(ctx) if n not in _COMMANDS)]
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in _COMMANDS and name not in self.commands:
+            # A stand-in for the help listing; running a command goes through resolve_command.
+            return click.Command(name, short_help=_COMMANDS[name].summary)
+        return super().get_command(ctx, name)
+
+    def resolve_command(self, ctx: click.Context, args: list[str]):
+        if args and args[0] in _COMMANDS and args[0] not in self.commands:
+            for module in _COMMANDS[args[0]].modules:
+                importlib.import_module(module)  # lazy: the CLI boundary (module docstring)
+            self.commands.update(typer.main.get_group(app).commands)
+        return super().resolve_command(ctx, args)
 
     def invoke(self, ctx):
         try:
@@ -50,14 +114,12 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-datasets_app = typer.Typer(
-    help="List, inspect, verify, export and delete datasets.", no_args_is_help=True
-)
-app.add_typer(datasets_app, name="datasets")
 
-# Each module adds its commands to `app` / `datasets_app` on import.
-for _name in ("collect", "datasets", "mirror", "eval", "report", "sweep", "submit"):
-    importlib.import_module(f"offbench.cli.{_name}")
+
+@app.callback()
+def _root() -> None:
+    # A group with no command built yet still needs a callback to be a group.
+    pass
 
 
 def main() -> None:

@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from offbench.cli import app
 from offbench.cli._common import console, err_console, fail, print_json
 from offbench.collect import POLICIES, WriteFailedError, check_request, collect
+from offbench.data import store
 
 
 def split_pairs(pairs: list[str]) -> dict[str, str]:
@@ -65,7 +66,6 @@ def collect_cmd(
                                      quiet or json_out)
     except WriteFailedError as exc:
         _exit_after_failed_write(exc)
-    from offbench.data import store
 
     manifest = store.read_manifest(store.dataset_dir(did))
     result = {

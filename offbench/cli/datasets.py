@@ -9,12 +9,19 @@ from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
-from offbench.cli import datasets_app
+from offbench.cli import app
 from offbench.cli._common import console, fail, fitted_table, print_json
 from offbench.data import catalog_entries, dataset_rows, load_dataset, not_installed, store
 from offbench.data.ids import parse_id
+from offbench.data.minari_io import export_to_minari, minari_root
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
+
+
+datasets_app = typer.Typer(
+    help="List, inspect, verify, export and delete datasets.", no_args_is_help=True
+)
+app.add_typer(datasets_app, name="datasets")
 
 
 @datasets_app.command("list")
@@ -219,7 +226,6 @@ def export_cmd(
     """Export a dataset to another format (Minari, through Minari's public API)."""
     if not to_minari:
         fail("choose a target format: --to-minari")
-    from offbench.data.minari_io import export_to_minari, minari_root
 
     did = str(parse_id(dataset_id))
     if did in catalog_entries() and not store.exists(did):

@@ -16,8 +16,9 @@ from rich.progress import (
     TransferSpeedColumn,
 )
 
-from offbench.cli import app, datasets_app
+from offbench.cli import app
 from offbench.cli._common import console, print_json
+from offbench.cli.datasets import datasets_app
 from offbench.data import mirror, store
 
 

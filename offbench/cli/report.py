@@ -10,8 +10,16 @@ from rich.table import Table
 
 from offbench.cli import app
 from offbench.cli._common import console, exit_if_excluded, print_json
+from offbench.cli.eval import parse_sets
 from offbench.report import GRID_DATASET
-from offbench.train import DEFAULT_RUNS
+from offbench.report.compare import compare, render_markdown
+from offbench.report.compare import run_missing as train_missing
+from offbench.report.leaderboard import build_leaderboards
+from offbench.report.packing import pack_runs
+from offbench.report.qerror import DEFAULT_ALGOS, qerror_basename, run_qerror
+from offbench.report.site import build_site
+from offbench.report.site.server import default_site, make_server, site_folder, url_of
+from offbench.train import DEFAULT_RUNS, parse_seeds
 
 leaderboard_app = typer.Typer(
     help=f"Build leaderboard tables, learning curves and the website from recorded runs "
@@ -35,8 +43,6 @@ def _split(values: list[str] | None) -> list[str]:
 
 def _overrides(set_: list[str] | None, steps: int | None, eval_every: int | None,
                eval_episodes: int | None) -> dict[str, str | int]:
-    from offbench.cli.eval import parse_sets
-
     out: dict[str, str | int] = dict(parse_sets(set_ or []))
     for key, value in (("num_updates", steps), ("eval_every", eval_every),
                        ("eval_episodes", eval_episodes)):
@@ -85,13 +91,9 @@ def build_cmd(
     `offbench leaderboard build --runs leaderboards/runs --out my-board`
     (the committed runs, your tables elsewhere).
     """
-    from offbench.report.leaderboard import build_leaderboards
-
     result = build_leaderboards(runs, out, datasets=dataset, window=window, reps=reps,
                                 curves=not no_curves, allow_mixed=allow_mixed)
     if not no_site:
-        from offbench.report.site import build_site
-
         result["site"] = build_site(runs, result["out"], window=window, reps=reps)
     if json_out:
         print_json(result)
@@ -133,8 +135,6 @@ def pack_cmd(
 
     Example: `offbench leaderboard pack --runs leaderboards/runs`.
     """
-    from offbench.report.packing import pack_runs
-
     result = pack_runs(runs, drop_checkpoints=drop_checkpoints)
     if json_out:
         print_json(result)
@@ -173,8 +173,6 @@ def serve_cmd(
     fresh clone the committed leaderboards/site/);
     `offbench leaderboard serve --dir my-board --port 8080`.
     """
-    from offbench.report.site.server import default_site, make_server, site_folder, url_of
-
     if dir_ is None:
         folder, note = default_site(f"{DEFAULT_RUNS}/leaderboard")
         if note:
@@ -226,14 +224,9 @@ def compare_cmd(
     offbench/cartpole/dqlrnd-v0` (your runs in runs/); add
     `--runs leaderboards/runs` to compare the committed runs.
     """
-    from offbench.report.compare import compare, render_markdown
-    from offbench.report.compare import run_missing as train_missing
-
     # Not _split: a repeated name is refused (check_algos), not silently dropped.
     names = [x.strip() for x in algos.split(",") if x.strip()]
     if run_missing:
-        from offbench.train import parse_seeds
-
         train_missing(runs, names, dataset or [], parse_seeds(seeds),
                       _overrides(set_, steps, eval_every, eval_episodes), quiet=json_out,
                       allow_mixed=allow_mixed)
@@ -326,9 +319,6 @@ def qerror_cmd(
     --dataset offbench/gridworld/partial-v1` (trains into runs/, tables
     into runs/leaderboard/).
     """
-    from offbench.report.qerror import DEFAULT_ALGOS, qerror_basename, run_qerror
-    from offbench.train import parse_seeds
-
     names = _split(algo) or list(DEFAULT_ALGOS)
     doc = run_qerror(names, parse_seeds(seeds), dataset_id=dataset, runs_dir=runs, out=out,
                      overrides=_overrides(set_, steps, eval_every, eval_episodes),

@@ -9,6 +9,13 @@ from rich.text import Text
 
 from offbench.cli import app
 from offbench.cli._common import console, fail, print_json
+from offbench.cli.eval import parse_sets
+from offbench.cli.sweep import _csv, _estimate, _slots
+from offbench.report.submit import build_board, copy_baselines, plan_submission
+from offbench.sweep import driver
+from offbench.sweep.local import LocalBackend
+from offbench.sweep.view import SweepView
+from offbench.train import parse_seeds
 
 COMMITTED = "leaderboards/protocol.toml"
 
@@ -48,12 +55,6 @@ def submit_cmd(
 
     Example: offbench submit --algo ddqn --datasets offbench/cartpole/random-v0 --seeds 0-1
     """
-    from offbench.cli.eval import parse_sets
-    from offbench.cli.sweep import _csv, _estimate, _slots
-    from offbench.report.submit import build_board, copy_baselines, plan_submission
-    from offbench.sweep import driver
-    from offbench.train import parse_seeds
-
     if workers is not None and workers < 1:
         fail("--workers must be 1 or more")
     sub = plan_submission(algo, protocol, out, _csv(datasets),
@@ -93,10 +94,6 @@ def _plan_line(plan: dict[str, Any]) -> str:
 
 
 def _train(states, runs, workers: int | None, quiet: bool) -> dict[str, Any]:
-    from offbench.sweep import driver
-    from offbench.sweep.local import LocalBackend
-    from offbench.sweep.view import SweepView
-
     with SweepView(quiet) as view:
         return driver.run_plan(states, runs, lambda: LocalBackend(workers),
                                on_change=view.update)

@@ -7,6 +7,7 @@ from typing import Annotated, Any
 import typer
 from rich.text import Text
 
+from offbench.agents import spec
 from offbench.cli import app
 from offbench.cli._common import (
     console,
@@ -16,6 +17,21 @@ from offbench.cli._common import (
     fitted_table,
     print_json,
 )
+from offbench.cli.eval import parse_sets
+from offbench.report.folders import check_owned, claim_folder, mark_committed
+from offbench.report.leaderboard import build_leaderboards
+from offbench.report.qerror import run_qerror
+from offbench.report.site import build_site
+from offbench.report.submit import check_committed_sweep, check_sweep_like_for_like
+from offbench.sweep import driver
+from offbench.sweep.costs import estimate
+from offbench.sweep.local import LocalBackend
+from offbench.sweep.protocol import cells_of, grid_points, load_protocol
+from offbench.sweep.view import SweepView
+from offbench.train import parse_seeds
+from offbench.train.loggers import resolve_loggers
+from offbench.train.runs import CHECKPOINT, run_path
+from offbench.train.seeds import available_cores
 
 _BACKENDS = ("local", "ray")
 
@@ -78,36 +94,44 @@ def sweep_cmd(
 
     Example: offbench sweep --protocol leaderboards/protocol.toml --dry-run
     """
-    from offbench.cli.eval import parse_sets
-    from offbench.sweep import driver
-    from offbench.sweep.protocol import load_protocol
-    from offbench.train import parse_seeds
-    from offbench.train.loggers import resolve_loggers
+    _check_flags(logger, backend, retries, workers)
+    proto = load_protocol(protocol, _overrides(algos, datasets, seeds, steps, set_),
+                          allow_import=allow_import)
+    cells = _checked_cells(proto, no_tables, dry_run)  # refusals first: nothing written before
+    states = driver.plan(cells, proto.runs)
+    if dry_run:
+        _show_plan(_estimate(states, proto.runs, _slots(backend, workers)), json_out)
+        return
+    with SweepView(quiet or json_out) as view:
+        result = driver.run_plan(states, proto.runs, lambda: _backend(backend, workers, address),
+                                 retries=retries, on_change=view.update, logger=logger)
+    _finish(proto, result, tables=not no_tables, only_named=datasets is not None,
+            json_out=json_out)
 
+
+def _check_flags(logger: str | None, backend: str, retries: int, workers: int | None) -> None:
+    """The flags a protocol file does not check: refused before the file is read."""
     resolve_loggers(logger)  # an unknown name or a missing package: one line, before any cell
     if backend not in _BACKENDS:
         fail(f"--backend {backend!r}: choose one of {', '.join(_BACKENDS)}")
     if retries < 0 or (workers is not None and workers < 1):
         fail("--retries must be 0 or more and --workers 1 or more")
-    proto = load_protocol(protocol, {
-        "algos": _csv(algos), "datasets": _csv(datasets, "--datasets"),
-        "seeds": parse_seeds(seeds) if seeds is not None else None, "num_updates": steps,
-        "sets": parse_sets(set_ or [])}, allow_import=allow_import)
-    cells = _checked_cells(proto, no_tables)  # refusals first: nothing written before them
-    if not no_tables:
-        _check_tables_folder(proto, dry_run)
-    states = driver.plan(cells, proto.runs)
-    if dry_run:
-        _show_plan(_estimate(states, proto.runs, _slots(backend, workers)), json_out)
-        return
-    from offbench.sweep.view import SweepView
 
-    with SweepView(quiet or json_out) as view:
-        result = driver.run_plan(states, proto.runs, lambda: _backend(backend, workers, address),
-                                 retries=retries, on_change=view.update, logger=logger)
+
+def _overrides(algos: str | None, datasets: str | None, seeds: str | None, steps: int | None,
+               set_: list[str] | None) -> dict[str, Any]:
+    """What the flags put over the protocol file (None: the file's own)."""
+    return {"algos": _csv(algos), "datasets": _csv(datasets, "--datasets"),
+            "seeds": parse_seeds(seeds) if seeds is not None else None, "num_updates": steps,
+            "sets": parse_sets(set_ or [])}
+
+
+def _finish(proto, result: dict[str, Any], *, tables: bool, only_named: bool,
+            json_out: bool) -> None:
+    """After the cells: the tables (when every cell trained), the report, the exit code."""
     failed = result["counts"]["failed"]
-    if not failed and not no_tables and proto.tables is not None:
-        result["tables"] = _build_tables(proto, datasets is not None)
+    if not failed and tables and proto.tables is not None:
+        result["tables"] = _build_tables(proto, only_named)
     if json_out:
         print_json(result)
     else:
@@ -123,40 +147,34 @@ def sweep_cmd(
              "(finished cells are kept)", code=1)
 
 
-def _checked_cells(proto, no_tables: bool) -> list:
+def _checked_cells(proto, no_tables: bool, dry_run: bool) -> list:
     """The cells, once nothing they would train can be refused later: not into the
-    committed runs unless the committed protocol, not beside runs of another protocol."""
-    from offbench.report.submit import check_committed_sweep, check_sweep_like_for_like
-    from offbench.sweep.protocol import cells_of
-
+    committed runs unless the committed protocol, not beside runs of another protocol,
+    not with tables into a folder that is not offbench's."""
     check_committed_sweep(proto)
     cells = cells_of(proto)
     if not no_tables:
         check_sweep_like_for_like(proto, cells)
+        _check_tables_folder(proto, dry_run)
     return cells
 
 
 def _estimate(states, runs, slots: int, records: list | None = None) -> dict[str, Any]:
     """The plan with its wall time, calibrated on local workers (``costs``)."""
-    from offbench.sweep.costs import estimate
-
     return estimate(states, runs, slots, lambda: _backend("local", slots, None), records)
 
 
 def _slots(backend: str, workers: int | None) -> int:
-    from offbench.train.seeds import available_cores
-
     return workers or available_cores()
 
 
 def _backend(name: str, workers: int | None, address: str | None):
     if name == "ray":
         try:
-            from offbench.sweep.ray import RayBackend
+            from offbench.sweep.ray import RayBackend  # lazy: optional extra offbench[ray]
         except ImportError as exc:
             fail(f"the ray backend needs Ray ({exc}); pip install 'offbench[ray]'")
         return RayBackend(workers=workers, address=address)
-    from offbench.sweep.local import LocalBackend
 
     return LocalBackend(workers)
 
@@ -165,13 +183,6 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
     """What ``offbench qerror`` and ``offbench leaderboard build`` do, on the sweep's
     runs (nothing is trained here: the cells did that). Grid points keep their own
     runs folders (``<runs>@key=value``); the tables read the main one."""
-    from offbench.agents import spec
-    from offbench.report.folders import mark_committed
-    from offbench.report.leaderboard import build_leaderboards
-    from offbench.report.qerror import run_qerror
-    from offbench.report.site import build_site
-    from offbench.sweep.protocol import grid_points
-
     if proto.committed:
         mark_committed(proto.tables)
     qerror, kept, q_excluded = [], [], []
@@ -205,8 +216,6 @@ def _check_tables_folder(proto, dry_run: bool) -> None:
     """Before any cell: the tables folder must be offbench's (see
     ``offbench.report.folders``), besides the protocol file and runs folders it may
     hold; a real run marks it now, so the table step after the cells finds it so."""
-    from offbench.report.folders import check_owned, claim_folder
-
     if proto.tables is None:
         return
     keep = [proto.path, proto.runs, *proto.runs.parent.glob(f"{proto.runs.name}@*")]
@@ -216,8 +225,6 @@ def _check_tables_folder(proto, dry_run: bool) -> None:
 
 def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:
     """Q errors need each run's final weights; runs from a clean clone have none."""
-    from offbench.train.runs import CHECKPOINT, run_path
-
     return all((run_path(proto.runs, dataset_id, a, s) / CHECKPOINT).exists()
                for a in algos for s in proto.seeds)
 
