@@ -111,6 +111,13 @@ def test_help_lists_every_command_and_imports_none_of_them():
     assert set(_COMMANDS) <= listed, help_lines
 
 
+def test_a_mistyped_command_still_gets_a_suggestion():
+    # In a fresh process, where no command is built yet.
+    proc = subprocess.run([sys.executable, "-m", "offbench.cli", "qeror"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and "Did you mean 'qerror'?" in proc.stderr, proc.stderr
+
+
 def test_the_help_summaries_are_the_commands_own():
     import importlib
 

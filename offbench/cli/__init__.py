@@ -73,10 +73,15 @@ class _Group(TyperGroup):
         return super().get_command(ctx, name)
 
     def resolve_command(self, ctx: click.Context, args: list[str]):
-        if args and args[0] in _COMMANDS and args[0] not in self.commands:
-            for module in _COMMANDS[args[0]].modules:
+        name = args[0] if args else None
+        if name in _COMMANDS and name not in self.commands:
+            for module in _COMMANDS[name].modules:
                 importlib.import_module(module)  # lazy: the CLI boundary (module docstring)
             self.commands.update(typer.main.get_group(app).commands)
+        elif name is not None and name not in self.commands:
+            # A typo: Typer's "did you mean" looks in self.commands, so every name goes in.
+            self.commands.update({n: self.get_command(ctx, n) for n in _COMMANDS
+                                  if n not in self.commands})
         return super().resolve_command(ctx, args)
 
     def invoke(self, ctx):
