@@ -109,7 +109,7 @@ def speed(args) -> None:
 
 def finals(out: Path, algo: str, dataset: str, seeds: list[int]) -> list[float] | None:
     """Each seed's final normalized score, or None while a run is incomplete."""
-    from offbench.train.runs import run_path
+    from offbench.runs import run_path
 
     paths = [run_path(out, dataset, algo, s) / "summary.json" for s in seeds]
     if not all(p.exists() for p in paths):

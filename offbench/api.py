@@ -3,7 +3,7 @@
     offbench.fit(algo, dataset=..., seeds=..., steps=..., out=..., **options)
         what ``offbench eval`` does: one run folder per seed; returns a :class:`FitResult`
     offbench.load_agent(run_dir)
-        the agent a run folder's ``config.json`` and ``checkpoint.pt`` describe, ready to ``act``
+        the agent a run folder's config and checkpoint describe, ready to ``act``
     offbench.evaluate(agent_or_run_dir, episodes=..., dataset=...)
         greedy returns on the dataset's environment, with the run's evaluation seeds
 
@@ -19,18 +19,18 @@ what it needs when called.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from offbench import runs
 from offbench.errors import InvalidInputError
 from offbench.train import DEFAULT_DATASET, DEFAULT_RUNS
 
 
 @dataclasses.dataclass(frozen=True)
 class FitResult:
-    """What :func:`fit` trained: each seed's ``summary.json`` fields plus its ``run_dir``."""
+    """What :func:`fit` trained: each seed's summary fields plus its ``run_dir``."""
 
     algo: str
     dataset: str
@@ -95,62 +95,15 @@ def fit(algo: str, dataset: Any = DEFAULT_DATASET, seeds: int | str | Iterable[i
     return FitResult(algo, str(dataset_id), summaries)
 
 
-def _run_config(run_dir: Path) -> dict[str, Any]:
-    from offbench.train import runs
-
-    for name in (runs.CONFIG, runs.CHECKPOINT):
-        if not (run_dir / name).is_file():
-            raise InvalidInputError(
-                f"{run_dir} holds no {name}: not a run folder (offbench.fit and `offbench "
-                "eval` write one per seed, under <out>/<dataset>/<algo>/seed<k>)")
-    config = runs.read_json(run_dir / runs.CONFIG)
-    if not isinstance(config, dict) or not isinstance(config.get("config"), dict):
-        raise InvalidInputError(f"{run_dir / runs.CONFIG} is not a run's config.json")
-    return config
-
-
-def _dims(record: dict[str, Any]) -> tuple[int, int]:
-    """(obs_dim, num_actions) the agent was built with: recorded, or the env's spaces."""
-    if "obs_dim" in record and "num_actions" in record:
-        return int(record["obs_dim"]), int(record["num_actions"])
-    from offbench.envs import make_env
-
-    data = record["dataset"]
-    env = make_env(data["env_id"], **(data.get("env_kwargs") or {}))
-    try:
-        return math.prod(env.observation_space.shape), int(env.action_space.n)
-    finally:
-        env.close()
-
-
 def load_agent(run_dir: str | Path, device: str = "cpu"):
     """The agent of a run folder, with the weights of its last checkpoint, ready to ``act``.
 
-    Built from ``config.json`` (algorithm and agent config) and ``checkpoint.pt`` (read
+    Built from the run's config (algorithm and agent config) and its checkpoint (read
     as tensors only, so a checkpoint cannot run code); ``device`` replaces the device it
-    trained on. A plugin's algorithm must be installed, as it was for training.
+    trained on. A plugin's algorithm must be installed, as it was for training. The one
+    loader: :func:`offbench.runs.load_agent`.
     """
-    import torch
-
-    from offbench.agents import get_algo, make_config
-    from offbench.train import runs
-
-    run_dir = Path(run_dir)
-    record = _run_config(run_dir)
-    cls = get_algo(record["algo"])
-    trained = record.get("algo_class")
-    if trained and trained != f"{cls.__module__}:{cls.__qualname__}":
-        raise InvalidInputError(
-            f"{run_dir} was trained with {trained}, but algorithm '{record['algo']}' is now "
-            f"{cls.__module__}:{cls.__qualname__}; install the package that trained it")
-    saved = dict(record["config"])
-    if "device" in saved:
-        saved["device"] = device
-    config = make_config(cls, saved)
-    with torch.random.fork_rng(devices=[]):  # building draws initial weights: keep the caller's RNG
-        agent = cls(config, *_dims(record))
-    agent.load_state_dict(runs.load_checkpoint(run_dir / runs.CHECKPOINT)["agent"])
-    return agent
+    return runs.load_agent(run_dir, device)
 
 
 def _normalized(mean: float, lo: float | None, hi: float | None) -> float | None:
@@ -167,7 +120,7 @@ def _where(agent_or_run_dir: Any, dataset: Any) -> tuple[Any, tuple, tuple, int]
 
     agent, env, refs, episodes = agent_or_run_dir, None, (None, None), 10
     if isinstance(agent_or_run_dir, str | Path):
-        record = _run_config(Path(agent_or_run_dir))
+        record = runs.run_record(Path(agent_or_run_dir))
         data = record["dataset"]
         agent = load_agent(agent_or_run_dir)
         env = (data["env_id"], data.get("env_kwargs") or {})
@@ -196,7 +149,7 @@ def evaluate(agent_or_run_dir: Any, episodes: int | None = None, dataset: Any = 
     starts from env seed ``seed + i``. By default ``seed`` and ``episodes`` are those of
     the run's own evaluations (for an agent: its config's seed, and 10 episodes), so a
     run folder's final evaluation is reproduced. Returns ``returns``, ``mean_return``
-    and ``normalized``, as ``evals.jsonl`` records them.
+    and ``normalized``, as a run's evaluations record them.
     """
     import numpy as np
 
@@ -214,7 +167,7 @@ def evaluate(agent_or_run_dir: Any, episodes: int | None = None, dataset: Any = 
         returns = rollout(agent, envs, seed)
     finally:
         envs.close()
-    mean = float(np.mean(returns))  # numpy's pairwise sum, as evals.jsonl's
+    mean = float(np.mean(returns))  # numpy's pairwise sum, as a run's evaluations
     return {"returns": returns, "mean_return": mean, "normalized": _normalized(mean, *refs)}
 
 

@@ -1,4 +1,4 @@
-"""Synthetic run directories in the layout of ``offbench.train.runs``, with known scores."""
+"""Synthetic run directories in the layout of ``offbench.runs``, with known scores."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offbench.train.runs import run_path
+from offbench.runs import run_path
 
 SHA_A = "a" * 64
 SHA_B = "b" * 64  # "another version" of the same dataset id

@@ -13,7 +13,7 @@ import torch
 
 import offbench
 from offbench.errors import DamagedDataError, InvalidInputError
-from offbench.train.runs import read_json, read_jsonl, run_path
+from offbench.runs import read_json, read_jsonl, run_path
 from tests._agent_fixtures import install_cartpole
 from tests._docs import docs_text
 

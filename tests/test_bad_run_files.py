@@ -1,5 +1,5 @@
 """Reports never crash on bad run files (issue 25): every report command reads runs through
-one strict reader (:mod:`offbench.train.run_schema`), lists a damaged run as excluded with
+one strict reader (:mod:`offbench.runs.schema`), lists a damaged run as excluded with
 its folder and reason, reports the rest and exits 1; never a traceback.
 
 One small board of real runs (dql and iql x 6 seeds, a few updates on a synthetic grid

@@ -15,7 +15,7 @@ from offbench.cli import app
 from offbench.errors import OffbenchError
 from offbench.train import run_seeds, seeds
 from offbench.train.loop import train, train_stacked
-from offbench.train.runs import load_checkpoint, read_json, read_jsonl, run_path
+from offbench.runs import load_checkpoint, read_json, read_jsonl, run_path
 from offbench.train.seeds import plan_workers
 from tests._agent_fixtures import ToyAgent, cartpole_dataset, install_cartpole, tiny_batch_source
 

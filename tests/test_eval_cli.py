@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from offbench.train.runs import read_jsonl, run_path
+from offbench.runs import read_jsonl, run_path
 from tests._agent_fixtures import install_cartpole
 from tests._cli import one_line_error, run
 

@@ -209,7 +209,7 @@ def test_catalog_sha_and_reference_sources_are_used(board, monkeypatch):
 def test_table_stems_keep_every_dot_and_follow_run_path(tmp_path):
     from offbench.report.leaderboard import table_file
     from offbench.report.runs_index import algo_folder, dataset_folder, dataset_id_from_folder
-    from offbench.train.runs import run_path
+    from offbench.runs import run_path
 
     for did in ("lab/cp-1.5m-v0", "lab/cp-1.9m-v0", "a/b/c.d-v12", DS):
         d = run_path(tmp_path, did, "pkg.mod:Agent", 3)

@@ -13,7 +13,7 @@ import pytest
 from offbench.errors import BadProtocolError
 from offbench.report.protocols import planned_protocol, seed_ranges
 from offbench.report.runs_index import scan_runs
-from offbench.train.runs import run_path
+from offbench.runs import run_path
 from tests._cli import one_line_failure, run_subprocess
 from tests._report_fixtures import DS, EXPECTED_SHA, GRID_DS, make_run, write_grid_dataset
 

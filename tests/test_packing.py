@@ -13,8 +13,8 @@ from offbench.report.leaderboard import build_leaderboards, slug
 from offbench.report.packing import pack_runs
 from offbench.report.runs_index import scan_runs
 from offbench.report.site import build_site
-from offbench.train.ensure import missing_seeds
-from offbench.train.run_store import INDEX, parse_archive
+from offbench.runs import missing_seeds
+from offbench.runs import INDEX, parse_archive
 from tests._cli import one_line_failure, run_subprocess
 from tests._report_fixtures import DS, DS2, EXPECTED_SHA, make_board, make_run
 

@@ -170,8 +170,9 @@ def test_qerror_v2_on_a_hand_built_q_table_gives_hand_computed_numbers(tmp_path,
                         action_space=env.action_space,
                         metadata={"env_id": GRIDWORLD_ID, "env_spec": spec})
     make_run(tmp_path / "r", "dql", 0, [-1.0], dataset_id=did)  # files the reader accepts
-    monkeypatch.setattr(qerror, "agent_from_run",
-                        lambda *a: (HandAgent(), {"config": {"gamma": 0.5}, "update": 7}))
+    monkeypatch.setattr(qerror, "load_agent", lambda *a: HandAgent())
+    monkeypatch.setattr(qerror, "load_checkpoint",
+                        lambda *a: {"config": {"gamma": 0.5}, "update": 7})
     doc = run_qerror(["dql"], [0], dataset_id=did, runs_dir=tmp_path / "r", out=tmp_path / "o",
                      train=False)
     # Q* = [[-1.75, -1.75, -1.75, -1.5], [-1.5, -1.5, -1.75, -1]]; Q - Q* =

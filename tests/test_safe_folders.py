@@ -13,7 +13,7 @@ import pytest
 
 from offbench.report.folders import MARKER, committed_root, mark_committed, tables_folder
 from offbench.report.leaderboard import slug
-from offbench.train.runs import run_path
+from offbench.runs import run_path
 from tests._cli import one_line_failure, run_subprocess
 from tests._report_fixtures import DS, GRID_DS, make_board, make_run, write_grid_dataset
 

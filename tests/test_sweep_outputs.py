@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offbench.train.runs import read_jsonl
+from offbench.runs import read_jsonl
 from tests._cli import run
 from tests.test_sweep import GRID
 

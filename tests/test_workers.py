@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from offbench.train.runs import load_checkpoint, read_jsonl, run_path
+from offbench.runs import load_checkpoint, read_jsonl, run_path
 from offbench.train.seeds import Piece, plan_pieces, stack_groups
 from tests._agent_fixtures import install_cartpole
 from tests._cli import run_subprocess

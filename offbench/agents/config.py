@@ -90,7 +90,7 @@ class AgentConfig:
     eval_every: int = option(1000, "evaluate (and checkpoint) every this many updates", lo=1)
     eval_episodes: int = option(10, "greedy episodes per evaluation, run as one vector env",
                                 lo=1, hi=MAX_EVAL_EPISODES)
-    log_every: int = option(100, "average metrics over this many updates per metrics.jsonl line",
+    log_every: int = option(100, "average metrics over this many updates per metrics log line",
                             lo=1)
     device: str = option("cpu", "torch device: cpu, cuda, cuda:1, mps", check=check_device)
     threads: int = option(1, "torch CPU threads (1: two threads collapse on a busy shared core)",

@@ -223,7 +223,7 @@ def _plugin_spec(name: str, path: str) -> AlgoSpec:
 
 def algo_origin(agent_cls: type) -> dict[str, str] | None:
     """``{"distribution": name, "version": version}`` of the installed package providing
-    ``agent_cls``, for ``config.json``; None for offbench's own classes (its version is
+    ``agent_cls``, for a run's config; None for offbench's own classes (its version is
     recorded already) and for a class on no installed distribution (a module on
     PYTHONPATH or in a checkout)."""
     top = agent_cls.__module__.partition(".")[0]

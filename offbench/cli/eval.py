@@ -14,6 +14,7 @@ from offbench.agents import ALGOS, config_options
 from offbench.agents.config import AgentConfig
 from offbench.cli import app
 from offbench.cli._common import console, err_console, fail, print_json
+from offbench.runs import CHECKPOINT, CONFIG, EVALS, METRICS, SUMMARY, read_json, run_path
 from offbench.train import DEFAULT_DATASET, parse_seeds
 from offbench.train.protocol import RunProtocol
 
@@ -91,7 +92,7 @@ _Precision = Annotated[str | None, typer.Option(
 _Loggers = Annotated[list[str] | None, typer.Option(
     "--logger", help="Also log each seed's metrics and evaluations to: tensorboard (event "
     "files in <run>/tb/; pip install 'offbench\\[tensorboard]'), or a registered logger. "
-    "Repeatable or a comma list; metrics.jsonl and evals.jsonl are always written.")]
+    f"Repeatable or a comma list; {METRICS} and {EVALS} are always written.")]
 _EvalEpisodes = Annotated[_Count, typer.Option(
     "--eval-episodes", help=f"Greedy episodes per evaluation (default "
     f"{_DEFAULTS.eval_episodes}).")]
@@ -163,7 +164,7 @@ def _interrupted(algo: str, dataset: str, seeds: list[int], out: str, again: lis
     import shlex
 
     from offbench.errors import OffbenchError
-    from offbench.train.runs import SUMMARY, resume_point, run_path
+    from offbench.runs import resume_point  # torch: loaded only once interrupted
 
     where, points = run_path(out, dataset, algo, 0).parent, []
     for seed in seeds:
@@ -222,17 +223,16 @@ def _table(algo: str, summaries: list[dict], finals: list[float], norms: list[fl
 
 def _guide(algo: str, summaries: list[dict], out: str) -> None:
     """What the numbers mean, where things are, and what to run next."""
-    import json
-
     from offbench.data.store import dataset_dir
+    from offbench.errors import DamagedDataError
 
     run_dir = Path(summaries[0]["run_dir"])
     try:
-        ds = json.loads((run_dir / "config.json").read_text())["dataset"]
-    except (OSError, ValueError, KeyError):
+        ds = read_json(run_dir / CONFIG)["dataset"]
+    except (DamagedDataError, KeyError):
         ds = {}
-    lines = [f"runs: {run_dir.parent}/seed<k>/ (summary.json, evals.jsonl, metrics.jsonl, "
-             "checkpoint.pt)"]
+    lines = [f"runs: {run_dir.parent}/seed<k>/ ({SUMMARY}, {EVALS}, {METRICS}, "
+             f"{CHECKPOINT})"]
     if ds.get("ref_min_score") is not None and summaries[0]["final_normalized"] is not None:
         lines.append(f"normalized score: 0 = the dataset's random reference (ref_min_score "
                      f"{ds['ref_min_score']:g}), 100 = its expert reference (ref_max_score "

@@ -11,6 +11,7 @@ from rich.table import Table
 from offbench.cli import app
 from offbench.cli._common import console, exit_if_excluded, print_json
 from offbench.report import GRID_DATASET
+from offbench.runs import CHECKPOINT
 from offbench.train import DEFAULT_RUNS
 
 leaderboard_app = typer.Typer(
@@ -118,7 +119,7 @@ def pack_cmd(
     runs: Annotated[str, typer.Option("--runs", help="The runs folder whose dataset folders "
                                       "to pack.")] = DEFAULT_RUNS,
     drop_checkpoints: Annotated[bool, typer.Option(
-        "--drop-checkpoints", help="Delete the runs' checkpoint.pt files (an archive keeps "
+        "--drop-checkpoints", help=f"Delete the runs' {CHECKPOINT} files (an archive keeps "
         "none; qerror needs them, so run it first).")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
 ) -> None:

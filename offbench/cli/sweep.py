@@ -216,9 +216,9 @@ def _check_tables_folder(proto, dry_run: bool) -> None:
 
 def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:
     """Q errors need each run's final weights; runs from a clean clone have none."""
-    from offbench.train.runs import CHECKPOINT, run_path
+    from offbench.runs import can_resume, run_path
 
-    return all((run_path(proto.runs, dataset_id, a, s) / CHECKPOINT).exists()
+    return all(can_resume(run_path(proto.runs, dataset_id, a, s))
                for a in algos for s in proto.seeds)
 
 

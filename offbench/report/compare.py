@@ -23,6 +23,7 @@ from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 from offbench.report import stats
 from offbench.report.protocols import check_like_for_like, existing_runs, planned_protocol
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
+from offbench.runs import missing_seeds
 
 
 def check_algos(algos: list[str]) -> None:
@@ -167,7 +168,6 @@ def run_missing(
     from offbench.data import catalog_entries, load_dataset
     from offbench.report.folders import check_can_train
     from offbench.train import ensure_runs, options_for
-    from offbench.train.ensure import missing_seeds
 
     check_algos(algos)
     if not datasets:

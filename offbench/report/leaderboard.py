@@ -36,6 +36,7 @@ from offbench.report import stats
 from offbench.report.folders import REGENERATE, claim_folder, tables_folder
 from offbench.report.protocols import check_like_for_like
 from offbench.report.runs_index import Run, RunIndex, dataset_folder, scan_runs
+from offbench.runs import SUMMARY
 
 KIND = "offbench-leaderboard/1"
 README = "README.md"
@@ -54,7 +55,7 @@ STATS_NOTE = (
 THROUGHPUT_NOTE = (
     "seed-updates/s = gradient updates summed over the row's seeds, per second of "
     "training time (evaluation and pre-training excluded; worker processes that ran side "
-    "by side each count their own seconds), from each run's summary.json"
+    f"by side each count their own seconds), from each run's {SUMMARY}"
 )
 CURVES_NOTE = (
     "Curves: per seed, a centred moving average over {window} evaluations whose window "

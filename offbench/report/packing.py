@@ -3,12 +3,12 @@
 A runs folder of a few thousand small files (27 datasets x 5 algorithms x 5 seeds x 4
 files) becomes one ``<dataset>.tar.gz`` per dataset plus ``index.json`` (each archive's
 sha256, member and run counts); every reader (``leaderboard build``, ``compare``,
-``qerror``, the sweep's plan) reads archives as it reads folders (``train.run_store``).
+``qerror``, the sweep's plan) reads archives as it reads folders (``offbench.runs.store``).
 
 Per dataset: the complete runs' files (config, evals, metrics, summary; an archive keeps
 no checkpoint) are merged with the runs already in its archive, written to a temp file
 and renamed over the archive, read back and compared, recorded in the index, and only
-then are those run folders removed. An incomplete run (no summary.json) stays a folder,
+then are those run folders removed. An incomplete run (no summary yet) stays a folder,
 for the sweep to finish. Anything pack cannot keep (a symlink, a file an archive has no
 place for, a checkpoint without ``--drop-checkpoints``, a run already in the archive)
 refuses the whole command before anything is written.
@@ -26,23 +26,25 @@ from typing import Any
 
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write
-from offbench.train.run_store import (
+from offbench.runs import (
     ARCHIVE_SUFFIX,
+    CHECKPOINT,
     INDEX,
     PACKED,
+    SUMMARY,
     IndexEntry,
     Refused,
     StoredRun,
     archive_members,
     folder_runs,
     load_archive,
+    locked,
     pack_bytes,
     parse_archive,
     read_index,
     read_regular,
     write_index,
 )
-from offbench.train.runs import CHECKPOINT, SUMMARY, locked
 
 
 @dataclasses.dataclass

@@ -43,9 +43,16 @@ from offbench.report.leaderboard import (
 )
 from offbench.report.protocols import existing_runs, planned_protocol
 from offbench.report.runs_index import Excluded, scan_runs
+from offbench.runs import (
+    CHECKPOINT,
+    SUMMARY,
+    has_file,
+    load_agent,
+    load_checkpoint,
+    missing_seeds,
+    run_path,
+)
 from offbench.train import DEFAULT_RUNS
-from offbench.train.run_store import has_file
-from offbench.train.runs import run_path
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
@@ -151,21 +158,6 @@ def dataset_refs(dataset, gamma: float) -> dict[str, Any]:
             "horizon": horizon_of(dataset)}
 
 
-def agent_from_run(run_dir: Path, obs_dim: int, num_actions: int):
-    """Rebuild the agent a run saved in its final checkpoint, on the CPU."""
-    from offbench.agents import config_class, config_options, get_algo, make_config
-    from offbench.train import runs
-
-    ckpt = runs.load_checkpoint(run_dir / runs.CHECKPOINT)
-    cls = get_algo(ckpt["algo"])
-    # Fields a newer config dropped (the run protocol moved out) are not the agent's.
-    known = {o["name"] for o in config_options(config_class(cls))}
-    saved = {k: v for k, v in ckpt["config"].items() if k in known}
-    agent = cls(make_config(cls, {**saved, "device": "cpu"}), obs_dim, num_actions)
-    agent.load_state_dict(ckpt["agent"])
-    return agent, ckpt
-
-
 def run_errors(run_dir: Path, dataset, refs_at) -> dict[str, Any]:
     """Q errors against Q* and Q_bc, Q - Q*, and the greedy policy of the agent in ``run_dir``.
 
@@ -174,7 +166,8 @@ def run_errors(run_dir: Path, dataset, refs_at) -> dict[str, Any]:
     from offbench.report.gridmaps import greedy_rollout
 
     obs_dim = dataset.observations.reshape(len(dataset), -1).shape[1]
-    agent, ckpt = agent_from_run(run_dir, obs_dim, dataset.num_actions)
+    agent = load_agent(run_dir, "cpu", (obs_dim, dataset.num_actions))
+    ckpt = load_checkpoint(run_dir / CHECKPOINT)  # the update and gamma it trained to
     gamma = float(ckpt["config"].get("gamma", 0.99))
     refs = refs_at(gamma)
     env, states = refs["env"], refs["states"]
@@ -250,8 +243,6 @@ def table_doc(dataset, refs: dict[str, Any], rows: list[dict[str, Any]], gammas:
 
 def _existing_runs(algo: str, dataset, seeds: list[int], runs_dir: Path) -> list[Path]:
     """The complete runs of ``algo`` x ``seeds``, or one line naming the first missing one."""
-    from offbench.train.runs import SUMMARY, run_path
-
     paths = [run_path(runs_dir, dataset.id, algo, s) for s in seeds]
     for seed, path in zip(seeds, paths, strict=True):
         if not has_file(path, SUMMARY):
@@ -267,9 +258,6 @@ def plan_runs(algos: list[str], dataset, seeds: list[int], runs_dir: Path,
     """The protocol missing runs train with; every refusal (mixed or clashing protocols,
     training into a committed folder, committed runs without checkpoints) before any
     training starts."""
-    from offbench.train.ensure import missing_seeds
-    from offbench.train.runs import CHECKPOINT, run_path
-
     protocol = planned_protocol(existing_runs(runs_dir, dataset, algos, seeds), overrides,
                                 dataset.id, allow_mixed, "qerror")
     root = committed_root(runs_dir)

@@ -1,6 +1,6 @@
-"""Reads run directories (layout: :mod:`offbench.train.runs`) and decides which runs count.
+"""Reads run directories (layout: :mod:`offbench.runs`) and decides which runs count.
 
-A run counts only when it is complete (``summary.json`` exists with status "complete"
+A run counts only when it is complete (its summary exists with status "complete"
 and at least one evaluation) and was trained on the dataset the catalog (or the local
 store) knows under that id, byte for byte (same sha256). Anything else is excluded and
 listed with the reason, never averaged in.
@@ -15,9 +15,16 @@ from typing import Any
 
 from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError, OffbenchError
-from offbench.train import run_schema
-from offbench.train import runs as runfiles
-from offbench.train.run_store import ARCHIVE_SUFFIX, StoredRun, stored_runs
+from offbench.runs import (
+    ARCHIVE_SUFFIX,
+    FILES,
+    RunFileError,
+    StoredRun,
+    check_run,
+    folder_seed,
+    run_path,
+    stored_runs,
+)
 
 # Folder names come from ``run_path`` alone (the one naming rule), asked with placeholders.
 _SOME_ID, _SOME_ALGO = "ns/name-v0", "algo"
@@ -25,12 +32,12 @@ _SOME_ID, _SOME_ALGO = "ns/name-v0", "algo"
 
 def dataset_folder(dataset_id: str) -> str:
     """The folder name ``run_path`` gives a dataset id (also the stem of its tables)."""
-    return runfiles.run_path("", dataset_id, _SOME_ALGO, 0).parts[0]
+    return run_path("", dataset_id, _SOME_ALGO, 0).parts[0]
 
 
 def algo_folder(algo: str) -> str:
     """The folder name ``run_path`` gives an algorithm (``pkg.mod:Class`` -> ``pkg.mod.Class``)."""
-    return runfiles.run_path("", _SOME_ID, algo, 0).parts[1]
+    return run_path("", _SOME_ID, algo, 0).parts[1]
 
 
 def dataset_id_from_folder(folder: str) -> str:
@@ -223,7 +230,7 @@ def _unreadable(stored: StoredRun) -> Excluded:
     parts = stored.rel.removesuffix(ARCHIVE_SUFFIX).split("/")
     did, _, _ = _folder_ids((parts[0], "", ""))
     algo = parts[1] if len(parts) > 1 else None
-    seed = run_schema.folder_seed(parts[2]) if len(parts) > 2 else None
+    seed = folder_seed(parts[2]) if len(parts) > 2 else None
     return Excluded(stored.rel, did, algo, seed, str(stored.problem), damaged=True)
 
 
@@ -232,18 +239,18 @@ def _read_run(stored: StoredRun) -> Run | Excluded:
     it is left out."""
     if stored.problem:
         return _unreadable(stored)
-    files = {name: stored.read(name) for name in run_schema.FILES}
+    files = {name: stored.read(name) for name in FILES}
     return run_from_files(stored.path, stored.rel, files)
 
 
 def run_from_files(d: Path, rel: str, files: dict[str, bytes | None]) -> Run | Excluded:
-    """The checked run (:mod:`offbench.train.run_schema`) whose files' bytes are ``files``
+    """The checked run (:mod:`offbench.runs.schema`) whose files' bytes are ``files``
     (None: missing), found at ``d`` (``rel`` under the runs folder), or why it is left out
     (named by its files' ids where they were readable, else by its folders')."""
     folders = tuple(d.parts[-3:])
     try:
-        ids, config, summary, evals = run_schema.check_run(files, folders)
-    except run_schema.RunFileError as exc:
+        ids, config, summary, evals = check_run(files, folders)
+    except RunFileError as exc:
         did, algo, seed = _folder_ids(folders) if exc.ids is None else (
             exc.ids.dataset_id, exc.ids.algo, exc.ids.seed)
         return Excluded(rel, did, algo, seed, exc.reason, damaged=not exc.incomplete)
@@ -258,7 +265,7 @@ def _folder_ids(folders: tuple[str, ...]) -> tuple[str | None, str, int | None]:
         parse_id(did)
     except InvalidInputError:
         did = None
-    return did, folders[1], run_schema.folder_seed(folders[2])
+    return did, folders[1], folder_seed(folders[2])
 
 
 def _reference(did: str, group: list[Run], expected_sha: dict[str, str] | None,

@@ -31,9 +31,9 @@ from offbench.fs import atomic_write, make_dirs
 from offbench.report.folders import MARKER, committed_root
 from offbench.report.protocols import describe, protocol_of, who
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
+from offbench.runs import CONFIG, EVALS, SUMMARY, run_path
 from offbench.sweep.cells import Cell, seed_text
 from offbench.sweep.protocol import SweepProtocol, cells_of, load_protocol, option_names
-from offbench.train import runs as runfiles
 from offbench.train.protocol import RunProtocol
 
 DEFAULT_OUT = Path("runs") / "submit"  # + the method's name
@@ -196,16 +196,16 @@ def copy_baselines(sub: Submission, index: RunIndex) -> int:
     for run in index.runs:
         if run.dataset_id not in sub.datasets:
             continue
-        folder = runfiles.run_path(sub.runs, run.dataset_id, run.algo, run.seed)
-        records = {runfiles.CONFIG: run.config, runfiles.EVALS: run.evals,
-                   runfiles.SUMMARY: run.summary}  # the summary last: complete only then
+        folder = run_path(sub.runs, run.dataset_id, run.algo, run.seed)
+        records = {CONFIG: run.config, EVALS: run.evals,
+                   SUMMARY: run.summary}  # the summary last: complete only then
         for name, record in records.items():
             text = _record_text(name, record)
             path = folder / name
             if not (path.is_file() and path.read_text(encoding="utf-8") == text):
                 make_dirs(folder)
                 atomic_write(path, text)
-                copied += name == runfiles.SUMMARY
+                copied += name == SUMMARY
     return copied
 
 

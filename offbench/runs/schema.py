@@ -1,6 +1,6 @@
 """What a run's files must hold before anything reads a number from them: one check per file.
 
-The layout is :mod:`offbench.train.runs`'. This module only parses and checks (bytes in,
+The layout is :mod:`offbench.runs.files`'. This module only parses and checks (bytes in,
 checked JSON out, else :class:`RunFileError` with the reason); finding run folders and
 reading their bytes is the reader's business (:mod:`offbench.report.runs_index`). A file
 is refused as a whole when any field a report uses has the wrong type (a bool is not a
@@ -19,8 +19,8 @@ from typing import Any
 
 from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError
-from offbench.train.protocol import MAX_SEEDS
-from offbench.train.runs import CONFIG, EVALS, METRICS, SUMMARY, run_path
+from offbench.runs.files import CONFIG, EVALS, METRICS, SUMMARY, run_path
+from offbench.runs.settings import MAX_SEEDS
 
 # Beyond these a value is damage, not a result (the largest Atari returns are ~1e6).
 MAX_ABS_SCORE = 1e12

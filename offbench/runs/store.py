@@ -35,7 +35,7 @@ from typing import Any
 
 from offbench.errors import DamagedDataError
 from offbench.fs import NotRegularFileError, atomic_write, open_regular
-from offbench.train.runs import CONFIG, EVALS, METRICS, SUMMARY, _damaged
+from offbench.runs.files import CONFIG, EVALS, METRICS, SUMMARY, damaged
 
 ARCHIVE_SUFFIX = ".tar.gz"
 INDEX = "index.json"
@@ -374,7 +374,7 @@ def run_file(run_dir: str | Path, name: str) -> bytes | None:
     except FileNotFoundError:
         return _archived_files(Path(run_dir)).get(name)
     except (OSError, Refused) as exc:
-        raise _damaged(path, str(exc)) from None
+        raise damaged(path, str(exc)) from None
 
 
 def run_json(run_dir: str | Path, name: str) -> Any:
@@ -385,4 +385,4 @@ def run_json(run_dir: str | Path, name: str) -> Any:
             raise FileNotFoundError(name)
         return json.loads(data)
     except (OSError, ValueError) as exc:
-        raise _damaged(Path(run_dir) / name, f"unreadable JSON ({type(exc).__name__})") from None
+        raise damaged(Path(run_dir) / name, f"unreadable JSON ({type(exc).__name__})") from None

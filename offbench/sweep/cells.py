@@ -19,7 +19,22 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import BadProtocolError
-from offbench.train.run_store import has_file
+from offbench.runs import (
+    CHECKPOINT,
+    CONFIG,
+    EVALS,
+    METRICS,
+    RUN_FILES,
+    SUMMARY,
+    RunFiles,
+    can_resume,
+    damage,
+    has_file,
+    protocol_difference,
+    read_run_files,
+    run_path,
+    write_run_files,
+)
 
 # A test hook (never set in use): "kill:<cell key>:<marker file>" makes the worker running
 # that cell SIGKILL itself at its first progress report, once (the marker remembers),
@@ -66,8 +81,6 @@ class Cell:
         return runs.parent / f"{runs.name}@{self.grid}" if self.grid else runs
 
     def path(self, runs: str | Path, seed: int) -> Path:
-        from offbench.train.runs import run_path
-
         return run_path(self.root(runs), self.dataset, self.algo, seed)
 
 
@@ -82,10 +95,6 @@ def seed_text(seeds) -> str:
     parts += [run] if run else []
     return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else str(r[0]) for r in parts)
 
-
-# One seed's run files: name -> bytes (config, metrics, evals, checkpoint, summary, and a
-# logger's files by their path in the run folder, e.g. "tb/events.out.tfevents...").
-RunFiles = dict[str, bytes]
 
 
 @dataclasses.dataclass
@@ -186,17 +195,8 @@ def _snapshots(task: Task, tmp: Path, report: Callable[[dict[str, Any]], None]
 def _pack(run_dir: Path, partial: bool = False) -> RunFiles:
     """The run files (``partial``: all but the summary), and the TensorBoard logger's event
     file (``tb/``) when it wrote one: the driver writes it back beside the JSONL it copies."""
-    from offbench.train.loggers import TB_DIR
-    from offbench.train.runs import RUN_FILES, SUMMARY
-
-    names = [n for n in RUN_FILES if not (partial and n == SUMMARY)]
-    files = {name: (run_dir / name).read_bytes() for name in names
-             if (run_dir / name).exists()}
-    tb = run_dir / TB_DIR
-    if tb.is_dir():
-        files.update({f"{TB_DIR}/{p.name}": p.read_bytes() for p in sorted(tb.iterdir())
-                      if p.is_file()})
-    return files
+    names = tuple(n for n in RUN_FILES if not (partial and n == SUMMARY))
+    return read_run_files(run_dir, names, logs=True)
 
 
 # ---- a worker's dataset cache --------------------------------------------------------
@@ -278,14 +278,11 @@ def _faulty(cell: Cell, report):
 def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFiles]]:
     """(seeds still to train, partial run files to ship for those that can resume).
 
-    A complete run (summary.json) is kept, but only of the same protocol: one of another
+    A complete run (with its summary) is kept, but only of the same protocol: one of another
     budget is refused, never silently mixed in. A run with a checkpoint resumes from it;
     one without starts again (its few log lines are replaced on write-back).
     """
-    from offbench.train.ensure import COMPARED, recorded_protocol
     from offbench.train.protocol import RunProtocol
-    from offbench.train.run_schema import damage
-    from offbench.train.runs import CHECKPOINT, CONFIG, EVALS, METRICS, SUMMARY
 
     protocol = RunProtocol.split(cell.settings)[0]
     todo, ship = [], {}
@@ -294,49 +291,21 @@ def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFile
         if has_file(run_dir, SUMMARY):  # in its folder or its dataset's archive
             if damage(run_dir) is not None:
                 continue  # kept as it is, never trained over: the tables list it as excluded
-            have = recorded_protocol(run_dir)
-            differ = [k for k in COMPARED if have[k] is not None
-                      and have[k] != getattr(protocol, k)]
+            differ = protocol_difference(run_dir, protocol)
             if differ:
-                k = differ[0]
+                k, have, want = differ
                 raise BadProtocolError(
-                    f"run {run_dir} has {k} = {have[k]}, the protocol asks for "
-                    f"{getattr(protocol, k)}; delete it or point the protocol's runs at "
+                    f"run {run_dir} has {k} = {have}, the protocol asks for "
+                    f"{want}; delete it or point the protocol's runs at "
                     "another folder")
             continue
         todo.append(seed)
-        if (run_dir / CHECKPOINT).exists():
-            ship[seed] = {n: (run_dir / n).read_bytes() for n in (CONFIG, METRICS, EVALS,
-                                                                    CHECKPOINT)
-                          if (run_dir / n).exists()}
+        if can_resume(run_dir):
+            ship[seed] = read_run_files(run_dir, (CONFIG, METRICS, EVALS, CHECKPOINT))
     return todo, ship
 
 
 def write_back(cell: Cell, runs: str | Path, files: dict[int, RunFiles]) -> None:
     """Write a cell's returned run files into the runs folder: each file atomically, the
     summary last (a run without it is incomplete), under the folders' locks."""
-    from offbench.fs import atomic_write
-    from offbench.train.runs import SUMMARY, locked
-
-    dirs = {seed: cell.path(runs, seed) for seed in files}
-    with locked(list(dirs.values())):
-        for seed, run_files in files.items():
-            for name, data in run_files.items():
-                if name != SUMMARY:
-                    atomic_write(dirs[seed] / name, data)
-            _drop_stale_logs(dirs[seed], run_files)
-            if SUMMARY in run_files:
-                atomic_write(dirs[seed] / SUMMARY, run_files[SUMMARY])
-
-
-def _drop_stale_logs(run_dir: Path, run_files: RunFiles) -> None:
-    """A logger's earlier event files in the run folder (an earlier, interrupted run):
-    the returned one was rebuilt from the whole JSONL, so they would repeat updates."""
-    from offbench.train.loggers import TB_DIR
-
-    if not any(name.startswith(f"{TB_DIR}/") for name in run_files):
-        return
-    for path in (run_dir / TB_DIR).iterdir():
-        if path.is_file() and f"{TB_DIR}/{path.name}" not in run_files \
-                and "tfevents" in path.name:
-            path.unlink(missing_ok=True)
+    write_run_files({seed: cell.path(runs, seed) for seed in files}, files)

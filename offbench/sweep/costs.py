@@ -29,12 +29,11 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import OffbenchError
+from offbench.runs import CONFIG, SUMMARY, stored_runs
 from offbench.sweep.backend import Backend
 from offbench.sweep.cells import Cell, seed_text
 from offbench.sweep.driver import CellState, plan, run_plan
 from offbench.train.protocol import RunProtocol
-from offbench.train.run_store import stored_runs
-from offbench.train.runs import CONFIG, SUMMARY
 
 CALIBRATION_UPDATES = 200
 

@@ -1,4 +1,5 @@
-"""Training and evaluation: the shared loop, the run protocol, run folders and seeds.
+"""Training and evaluation: the shared loop, the run protocol and seeds (run folders:
+:mod:`offbench.runs`).
 
 Torch-using modules load on first use, so the CLI's ``--help`` stays fast.
 """
@@ -13,9 +14,9 @@ DEFAULT_DATASET = "offbench/cartpole/dqlrnd-v0"
 DEFAULT_RUNS = "runs"
 
 __all__ = ["DEFAULT_DATASET", "DEFAULT_RUNS", "RunProtocol", "ensure_runs", "options_for", "parse_seeds",
-           "run_path", "run_seeds", "train", "train_stacked"]
+           "run_seeds", "train", "train_stacked"]
 
-_LAZY = {"train": "loop", "train_stacked": "loop", "run_seeds": "seeds", "run_path": "runs",
+_LAZY = {"train": "loop", "train_stacked": "loop", "run_seeds": "seeds",
          "RunProtocol": "protocol", "ensure_runs": "ensure", "options_for": "ensure"}
 
 
@@ -25,7 +26,8 @@ def parse_seeds(text: str) -> list[int]:
     More than ``MAX_SEEDS`` seeds is refused before a range is expanded.
     """
     from offbench.errors import InvalidInputError
-    from offbench.train.protocol import MAX_SEEDS, check_seed_count
+    from offbench.runs import MAX_SEEDS
+    from offbench.train.protocol import check_seed_count
 
     ranges = []
     try:

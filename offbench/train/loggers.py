@@ -1,14 +1,14 @@
 """Loggers: where a run's records go besides its JSONL files, behind one small interface.
 
-``metrics.jsonl`` and ``evals.jsonl`` are always written (logger ``jsonl``) and stay the
+The run's metrics and evaluations JSONL files are always written (logger ``jsonl``) and stay the
 source of truth: the leaderboard, resume and every reader use them. Other loggers get a
 copy of each record as it is written, one logger object per run folder:
 
     logger = MyLogger()                      # no arguments, cheap: it is also built once
                                              # up front, so a missing package fails there
     logger.open(run_dir, provenance, history)
-    logger.write_metrics(update, record)     # record: the exact metrics.jsonl line
-    logger.write_eval(update, record)        # record: the exact evals.jsonl line
+    logger.write_metrics(update, record)     # record: the exact metrics line
+    logger.write_eval(update, record)        # record: the exact evaluation line
     logger.close()
 
 ``history`` holds the records already in the run's JSONL when the logger opens (none on a
@@ -32,21 +32,13 @@ import socket
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 from offbench.errors import OffbenchError, UnknownIdError, did_you_mean
 from offbench.fs import atomic_write, make_dirs
+from offbench.runs import TB_DIR, History
 
-JSONL = "jsonl"  # the built-in logger: the run files themselves (offbench.train.runs)
-TB_DIR = "tb"  # <run_dir>/tb/: the TensorBoard event file of one seed
-
-
-class History(NamedTuple):
-    """The records a run's JSONL files hold when a logger opens, oldest first."""
-
-    metrics: list[dict[str, Any]]
-    evals: list[dict[str, Any]]
-
+JSONL = "jsonl"  # the built-in logger: the run files themselves (offbench.runs)
 
 class Logger(Protocol):
     """What a logger implements (see the module's docstring for when each is called)."""
@@ -112,7 +104,7 @@ class TensorBoardLogger:
     """Each seed's records as TensorBoard scalars in ``<run_dir>/tb/``, one event file.
 
     Tags: ``train/<metric>`` and ``pretrain/<metric>`` at each log point, ``eval/mean_return``
-    and ``eval/normalized`` at each evaluation, and the run's ``config.json`` as text.
+    and ``eval/normalized`` at each evaluation, and the run's config file as text.
     Values are float32 (TensorBoard's ``simple_value``); the JSONL keeps full precision.
 
     On open the event file is rewritten from ``history`` (the JSONL up to now), replacing

@@ -7,7 +7,7 @@ resumed from its last checkpoint replays exactly the batches the uninterrupted r
 
 The loop always trains a stack (:mod:`offbench.agents.batched`): one seed is a stack of
 one, and a seed's numbers are the same in any stack. Folders, logs, evaluations records
-and checkpoints belong to :class:`offbench.train.runs.RunGroup`; which seeds train
+and checkpoints belong to :class:`offbench.runs.RunGroup`; which seeds train
 together and in which process is :mod:`offbench.train.seeds`.
 """
 
@@ -33,10 +33,10 @@ from offbench.envs.evaluate import (
     make_eval_env,
 )
 from offbench.errors import DivergedError, OffbenchError
+from offbench.runs import RunGroup, provenance
 from offbench.train import progress
 from offbench.train.precision import autocast, check_supported
 from offbench.train.protocol import RunProtocol
-from offbench.train.runs import RunGroup, provenance
 
 # Dataset observations the agent's Q-values are checked on at each evaluation.
 PROBE_ROWS = 64
@@ -60,7 +60,7 @@ def train(algo: str, dataset, config, run_dir: str | Path, protocol: RunProtocol
           loggers: tuple[type, ...] = ()) -> dict[str, Any]:
     """Train ``algo`` offline on ``dataset`` with ``config``; returns the run's summary.
 
-    Writes the run files (see :mod:`offbench.train.runs`) into ``run_dir``. With
+    Writes the run files (see :mod:`offbench.runs`) into ``run_dir``. With
     ``resume`` it continues from the last checkpoint there (a complete run is returned
     as it is); without it an existing run is refused unless ``overwrite``.
     """

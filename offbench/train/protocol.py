@@ -14,13 +14,9 @@ from offbench import fs
 from offbench.agents import get_algo, make_config
 from offbench.agents.config import MAX_EVAL_EPISODES, option, validate
 from offbench.errors import InvalidInputError
+from offbench.runs.files import METRICS
+from offbench.runs.settings import FLAGS, MAX_SEEDS, TEXT_FLAGS
 from offbench.train.precision import check_precision
-
-# More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
-MAX_SEEDS = 1000
-_FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
-          "eval_episodes": "--eval-episodes", "log_every": "--set log_every"}
-_TEXT_FLAGS = {"precision": "--precision"}
 
 
 def _check_precision(name: str, value: str) -> None:
@@ -39,7 +35,7 @@ class RunProtocol:
     eval_every: int = option(1000, "evaluate and checkpoint every this many updates", lo=1)
     eval_episodes: int = option(10, "greedy episodes per evaluation", lo=1,
                                 hi=MAX_EVAL_EPISODES)
-    log_every: int = option(100, "updates averaged per metrics.jsonl line", lo=1)
+    log_every: int = option(100, f"updates averaged per {METRICS} line", lo=1)
     # "bf16": mixed precision (offbench.train.precision)
     precision: str = option("fp32", "fp32 or bf16", check=_check_precision)
 
@@ -58,14 +54,14 @@ class RunProtocol:
                 f"(seeds= in Python, seeds in a protocol file); drop it and pass --seeds {seed}")
         agent, mine, text = {}, {}, {}
         for key, value in (overrides or {}).items():
-            target = mine if key in _FLAGS else text if key in _TEXT_FLAGS else agent
+            target = mine if key in FLAGS else text if key in TEXT_FLAGS else agent
             target[key] = value
         try:
             parsed = {k: int(v) for k, v in mine.items()}
         except (TypeError, ValueError):
             key = next(k for k, v in mine.items() if not str(v).strip().lstrip("-").isdigit())
             raise InvalidInputError(
-                f"{_FLAGS[key]} must be a positive integer, got {mine[key]!r}") from None
+                f"{FLAGS[key]} must be a positive integer, got {mine[key]!r}") from None
         return cls(**parsed, **{k: str(v).strip() for k, v in text.items()}), agent
 
     @classmethod
@@ -79,16 +75,6 @@ class RunProtocol:
         fields = {f.name for f in dataclasses.fields(config)}
         return dataclasses.replace(config, **{k: v for k, v in dataclasses.asdict(self).items()
                                               if k in fields})
-
-
-def spelled(name: str, value: Any) -> str:
-    """The flags that ask for ``name = value``: ``--eval-every 100``, ``--precision bf16``,
-    ``--set hidden=64,64`` (a protocol field's own flag, else an agent option)."""
-    text = ",".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
-    flag = _FLAGS.get(name) or _TEXT_FLAGS.get(name)
-    if flag is None or flag.startswith("--set "):
-        return f"--set {name}={text}"
-    return f"{flag} {text}"
 
 
 def resolve_options(algo: str, overrides: dict[str, Any] | None,

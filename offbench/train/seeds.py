@@ -19,9 +19,10 @@ import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from offbench import runs
 from offbench.agents import spec
 from offbench.errors import InvalidInputError, OffbenchError
-from offbench.train import progress, runs
+from offbench.train import progress
 from offbench.train.protocol import (
     RunProtocol,
     check_memory,
@@ -186,7 +187,7 @@ def _worker_init(parent: int) -> None:
         libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
     except (OSError, AttributeError):
         pass  # not Linux: the parent-pid check at each log point remains
-    runs._PARENT_PID = parent
+    runs.stop_when_orphaned(parent)
     if os.getppid() != parent:  # the parent died before prctl took effect
         os._exit(1)
 
@@ -354,14 +355,13 @@ def _standings(job: _Job, seeds: list[int], resume: bool, overwrite: bool
     Applies --resume / --overwrite here, in the parent, before any worker starts: every
     refusal comes before the first update, and a tail piece never sees a stale file.
     """
-    from offbench.train.runs import RunGroup
 
     starts, done = {}, {}
     for seed in seeds:
         config, path = dataclasses.replace(job.config, seed=seed), job.path(seed)
         if resume or overwrite:
-            with RunGroup(job.algo, [config], [path], job.protocol, job.dataset, resume=resume,
-                          overwrite=overwrite, lock=False) as group:
+            with runs.RunGroup(job.algo, [config], [path], job.protocol, job.dataset,
+                               resume=resume, overwrite=overwrite, lock=False) as group:
                 if group.complete:
                     done[seed] = {**group.summaries()[0], "run_dir": str(path)}
                 else:

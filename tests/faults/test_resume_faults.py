@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from offbench.data.store import dataset_dir
-from offbench.train.runs import load_checkpoint, read_jsonl, run_path
+from offbench.runs import load_checkpoint, read_jsonl, run_path
 from tests._agent_fixtures import install_cartpole
 from tests._cli import one_line_failure, run, run_subprocess
 

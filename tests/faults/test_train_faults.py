@@ -19,7 +19,7 @@ import torch
 from offbench.agents import get_algo, make_config
 from offbench.train.loop import train_stacked
 from offbench.train.protocol import RunProtocol
-from offbench.train.runs import load_checkpoint, read_jsonl, run_path
+from offbench.runs import load_checkpoint, read_jsonl, run_path
 from tests._agent_fixtures import cartpole_dataset, install_cartpole
 from tests._cli import one_line_error, one_line_failure, run, run_subprocess
 
@@ -199,14 +199,14 @@ def test_a_seed_is_the_same_in_every_stack_size(algo, tmp_path):
 
 KILL_BETWEEN_SAVES = """
 import os, signal, sys
-from offbench.train import runs
-real, count = runs.save_checkpoint, [0]
+from offbench.runs import group
+real, count = group.save_checkpoint, [0]
 def dying(path, state):
     count[0] += 1
     if count[0] == 4:  # seed 0 and 1 saved at 20, seed 0 saved at 40: die before seed 1
         os.kill(os.getpid(), signal.SIGKILL)
     real(path, state)
-runs.save_checkpoint = dying
+group.save_checkpoint = dying
 sys.argv = ["offbench", *sys.argv[1:]]
 from offbench.cli import main
 main()

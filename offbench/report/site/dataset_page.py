@@ -15,6 +15,7 @@ from typing import Any
 from offbench.report.leaderboard import _fmt, _listing, grid_lines
 from offbench.report.runs_index import Run, RunIndex, dataset_folder
 from offbench.report.site.html import cell, dl, esc, figure, layout_of, rounded, table
+from offbench.runs import CONFIG
 
 CONFIGS = "configs"  # configs/<stem>.html: every included run's config, one page per dataset
 # (evaluation key, axis label, figure id)
@@ -50,9 +51,9 @@ def _config_links(index: RunIndex | None, doc: dict[str, Any], row: dict[str, An
 
 
 def configs_page(index: RunIndex, did: str, algos: list[str]) -> str:
-    """The body of a dataset's configs page: each included run's config.json as parsed,
+    """The body of a dataset's configs page: each included run's config as parsed,
     printed again (never the file's bytes: nothing but the run's own data is published)."""
-    parts = ['<p>Each run\'s <code>config.json</code> (agent config, run protocol, '
+    parts = [f'<p>Each run\'s <code>{CONFIG}</code> (agent config, run protocol, '
              'dataset id and sha256, versions), for the runs in the table.</p>\n']
     for algo in algos:
         for r in index.select(did, algo):
