@@ -13,9 +13,9 @@ from offbench.agents import get_algo, make_config
 from offbench.agents.batched import split_state, stack_states, stacked_agent
 from offbench.cli import app
 from offbench.errors import OffbenchError
+from offbench.runs import load_checkpoint, read_json, read_jsonl, run_path
 from offbench.train import run_seeds, seeds
 from offbench.train.loop import train, train_stacked
-from offbench.runs import load_checkpoint, read_json, read_jsonl, run_path
 from offbench.train.seeds import plan_workers
 from tests._agent_fixtures import ToyAgent, cartpole_dataset, install_cartpole, tiny_batch_source
 

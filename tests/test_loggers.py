@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import offbench
-from offbench.train import loggers
 from offbench.runs import read_jsonl, run_path
+from offbench.train import loggers
 from offbench.train.seeds import Piece, plan_pieces
 from tests._agent_fixtures import install_cartpole
 from tests._cli import one_line_error, run, run_subprocess

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from offbench.train.precision import cpu_has_bf16
 from offbench.runs import read_jsonl, run_path
+from offbench.train.precision import cpu_has_bf16
 from tests._agent_fixtures import install_cartpole
 from tests._cli import one_line_failure, run_subprocess
 

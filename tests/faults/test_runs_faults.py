@@ -16,8 +16,7 @@ from offbench.errors import DamagedDataError
 from offbench.report.leaderboard import slug
 from offbench.report.packing import pack_runs
 from offbench.report.runs_index import scan_runs
-from offbench.runs import missing_seeds
-from offbench.runs import INDEX, IndexEntry, pack_bytes, read_index, write_index
+from offbench.runs import INDEX, IndexEntry, missing_seeds, pack_bytes, read_index, write_index
 from tests._cli import one_line_failure, run_subprocess
 from tests._report_fixtures import DS, DS2, EXPECTED_SHA, make_run
 

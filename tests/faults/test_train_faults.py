@@ -17,9 +17,9 @@ import pytest
 import torch
 
 from offbench.agents import get_algo, make_config
+from offbench.runs import load_checkpoint, read_jsonl, run_path
 from offbench.train.loop import train_stacked
 from offbench.train.protocol import RunProtocol
-from offbench.runs import load_checkpoint, read_jsonl, run_path
 from tests._agent_fixtures import cartpole_dataset, install_cartpole
 from tests._cli import one_line_error, one_line_failure, run, run_subprocess
 
