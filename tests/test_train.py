@@ -12,8 +12,8 @@ import pytest
 from offbench.agents import get_algo, make_config
 from offbench.envs.evaluate import eval_seed
 from offbench.errors import OffbenchError
-from offbench.runs import read_jsonl
-from offbench.train import parse_seeds, run_path, train
+from offbench.runs import read_jsonl, run_path
+from offbench.train import parse_seeds, train
 from tests._agent_fixtures import cartpole_dataset, heuristic_action
 
 SMALL = {"hidden": (32, 32), "batch_size": 64, "num_updates": 200, "eval_every": 100,

@@ -14,7 +14,16 @@ from offbench.agents import ALGOS, config_options
 from offbench.agents.config import AgentConfig
 from offbench.cli import app
 from offbench.cli._common import console, err_console, fail, print_json
-from offbench.runs import CHECKPOINT, CONFIG, EVALS, METRICS, SUMMARY, read_json, run_path
+from offbench.runs import (
+    CHECKPOINT,
+    CONFIG,
+    EVALS,
+    METRICS,
+    SUMMARY,
+    is_complete,
+    read_json,
+    run_path,
+)
 from offbench.train import DEFAULT_DATASET, parse_seeds
 from offbench.train.protocol import RunProtocol
 
@@ -173,7 +182,7 @@ def _interrupted(algo: str, dataset: str, seeds: list[int], out: str, again: lis
             point = resume_point(run_dir)
         except OffbenchError:
             point = None
-        if not (run_dir / SUMMARY).exists():
+        if not is_complete(run_dir):
             points.append(f"seed{seed} at update {point[0] if point else 0}")
     err_console.print(Text(
         f"interrupted: {len(points)} runs resumable in {where} ({', '.join(points)}); "

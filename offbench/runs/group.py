@@ -42,6 +42,8 @@ from offbench.runs.files import (
     append_jsonl,
     damaged,
     ensure_writable,
+    has_run_files,
+    is_complete,
     locked,
     read_json,
     read_jsonl,
@@ -186,7 +188,7 @@ class RunGroup:
         return self.ckpts is not None
 
     def _check_free(self, run_dir: Path) -> None:
-        held = any((run_dir / name).exists() for name in RUN_FILES)
+        held = has_run_files(run_dir)
         if held and not (self.resume or self.overwrite):
             raise OffbenchError(
                 f"{run_dir} already holds a run; pass --resume to continue it, --overwrite to "
@@ -212,7 +214,7 @@ class RunGroup:
                 f"{self.dirs[0]} is already at update {update}, beyond --steps "
                 f"{self.protocol.num_updates}; resume with --steps {update} or more")
         self.complete = (update == self.protocol.num_updates
-                         and all((d / SUMMARY).exists() for d in self.dirs))
+                         and all(is_complete(d) for d in self.dirs))
         if self.complete:
             return
         for run_dir in self.dirs:

@@ -21,6 +21,7 @@ from offbench.runs.files import (
     SUMMARY,
     damaged,
     has_run_files,
+    is_complete,
     read_json,
     run_path,
 )
@@ -32,7 +33,7 @@ def resume_point(run_dir: Path) -> tuple[int, bool] | None:
     """(checkpointed update, complete) of a run folder, or None when it has no checkpoint."""
     if not (run_dir / CHECKPOINT).exists():
         return None
-    return load_checkpoint(run_dir / CHECKPOINT)["update"], (run_dir / SUMMARY).exists()
+    return load_checkpoint(run_dir / CHECKPOINT)["update"], is_complete(run_dir)
 
 
 def standing(algo: str, config: Any, protocol: Any, dataset, run_dir: Path
@@ -51,7 +52,7 @@ def standing(algo: str, config: Any, protocol: Any, dataset, run_dir: Path
             raise OffbenchError(
                 f"{run_dir} already holds a run with other options ({_told(*differ)}); pass "
                 "--overwrite to replace it, or another --out")
-        if update == protocol.num_updates and (run_dir / SUMMARY).exists():
+        if update == protocol.num_updates and is_complete(run_dir):
             return "complete", update
     at = f"checkpoint at update {update}" if update is not None else "no checkpoint yet"
     raise OffbenchError(
