@@ -96,7 +96,6 @@ def seed_text(seeds) -> str:
     return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else str(r[0]) for r in parts)
 
 
-
 @dataclasses.dataclass
 class Task:
     """A cell to run, with the partial run files of the seeds it resumes."""
