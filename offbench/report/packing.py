@@ -30,7 +30,7 @@ from offbench.runs import (
     ARCHIVE_SUFFIX,
     CHECKPOINT,
     INDEX,
-    PACKED,
+    RECORD_FILES,
     SUMMARY,
     IndexEntry,
     Refused,
@@ -70,7 +70,7 @@ def _run_files(run: StoredRun, drop_checkpoints: bool, dropped: list[str]) -> di
     if run.problem:
         raise _refuse(f"{run.rel}: {run.problem}", "replace it with the run's own files")
     extra = sorted(n for n in os.listdir(run.path) if not n.startswith(".")
-                   and n not in PACKED)  # hidden: the lock and dead writers' temp files
+                   and n not in RECORD_FILES)  # hidden: the lock and dead writers' temp files
     for name in extra:
         if name == CHECKPOINT and drop_checkpoints:
             dropped.append(f"{run.rel}/{name}")
@@ -80,7 +80,7 @@ def _run_files(run: StoredRun, drop_checkpoints: bool, dropped: list[str]) -> di
                           "delete checkpoints (qerror needs them: run it first)"
                           if name == CHECKPOINT else "move it out of the run folder")
     files = {}
-    for name in PACKED:
+    for name in RECORD_FILES:
         try:
             files[name] = read_regular(run.path / name)
         except FileNotFoundError:

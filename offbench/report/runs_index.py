@@ -17,7 +17,7 @@ from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.runs import (
     ARCHIVE_SUFFIX,
-    FILES,
+    RECORD_FILES,
     RunFileError,
     StoredRun,
     check_run,
@@ -239,7 +239,7 @@ def _read_run(stored: StoredRun) -> Run | Excluded:
     it is left out."""
     if stored.problem:
         return _unreadable(stored)
-    files = {name: stored.read(name) for name in FILES}
+    files = {name: stored.read(name) for name in RECORD_FILES}
     return run_from_files(stored.path, stored.rel, files)
 
 

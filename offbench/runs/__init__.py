@@ -22,7 +22,8 @@ from __future__ import annotations
 import importlib
 
 _WHERE = {
-    "files": ("CHECKPOINT", "CONFIG", "EVALS", "LOCK", "METRICS", "RUN_FILES", "SUMMARY",
+    "files": ("CHECKPOINT", "CONFIG", "EVALS", "LOCK", "METRICS", "RECORD_FILES", "RUN_FILES",
+              "SUMMARY",
               "TB_DIR", "History", "RunFiles", "append_jsonl", "damaged", "ensure_writable",
               "has_run_files", "is_complete", "locked", "parse_jsonl", "read_json",
               "read_jsonl", "read_run_files", "run_path", "write_json", "write_run_files"),
@@ -33,12 +34,12 @@ _WHERE = {
               "standing"),
     "group": ("RunGroup", "git_commit", "provenance", "stop_when_orphaned"),
     "agent": ("load_agent", "run_record"),
-    "store": ("ARCHIVE_SUFFIX", "INDEX", "MAX_FILE_BYTES", "PACKED", "Archive", "IndexEntry",
+    "store": ("ARCHIVE_SUFFIX", "INDEX", "MAX_FILE_BYTES", "Archive", "IndexEntry",
               "Refused", "StoredRun", "archive_members", "archive_paths", "archived_runs",
               "folder_runs", "has_file", "load_archive", "pack_bytes", "parse_archive",
               "read_index", "read_regular", "run_file", "run_json", "stored_runs",
               "write_index"),
-    "schema": ("FILES", "RunFileError", "RunIds", "check_run", "damage", "folder_files",
+    "schema": ("RunFileError", "RunIds", "check_run", "damage", "folder_files",
                "folder_seed"),
 }
 _MODULE = {name: module for module, names in _WHERE.items() for name in names}

@@ -36,6 +36,8 @@ SUMMARY = "summary.json"
 LOCK = ".lock"
 TB_DIR = "tb"  # <run_dir>/tb/: the TensorBoard event file of one seed
 RUN_FILES = (CONFIG, METRICS, EVALS, CHECKPOINT, SUMMARY)
+# A run's record: what reports read and an archive keeps (no checkpoint).
+RECORD_FILES = (CONFIG, EVALS, METRICS, SUMMARY)
 # One seed's run files: name -> bytes (config, metrics, evals, checkpoint, summary, and a
 # logger's files by their path in the run folder, e.g. "tb/events.out.tfevents...").
 RunFiles = dict[str, bytes]

@@ -19,7 +19,7 @@ from typing import Any
 
 from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError
-from offbench.runs.files import CONFIG, EVALS, METRICS, SUMMARY, run_path
+from offbench.runs.files import CONFIG, EVALS, METRICS, RECORD_FILES, SUMMARY, run_path
 from offbench.runs.settings import MAX_SEEDS
 
 # Beyond these a value is damage, not a result (the largest Atari returns are ~1e6).
@@ -32,7 +32,6 @@ MAX_RATE = 1e12
 # An algorithm is a registered name or ``package.module:Class``; never a path.
 _ALGO = re.compile(r"^[A-Za-z_][A-Za-z0-9_.:\-]{0,199}$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
-FILES = (CONFIG, SUMMARY, EVALS, METRICS)
 
 
 class RunFileError(ValueError):
@@ -234,7 +233,7 @@ def run_ids(config: dict[str, Any], summary: Any, folders: tuple[str, str, str])
 def folder_files(run_dir: Path) -> dict[str, bytes | None]:
     """The bytes of a run folder's files (None: missing or unreadable)."""
     files: dict[str, bytes | None] = {}
-    for name in FILES:
+    for name in RECORD_FILES:
         try:
             files[name] = (run_dir / name).read_bytes()
         except OSError:

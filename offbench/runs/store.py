@@ -35,15 +35,14 @@ from typing import Any
 
 from offbench.errors import DamagedDataError
 from offbench.fs import NotRegularFileError, atomic_write, open_regular
-from offbench.runs.files import CONFIG, EVALS, METRICS, SUMMARY, damaged
+from offbench.runs.files import RECORD_FILES, damaged
 
 ARCHIVE_SUFFIX = ".tar.gz"
 INDEX = "index.json"
-PACKED = (CONFIG, EVALS, METRICS, SUMMARY)  # what an archive keeps of a run (no checkpoint)
 # Caps on untrusted input: a run file, a compressed archive, all of an archive's members.
 MAX_FILE_BYTES = 64 << 20
 MAX_ARCHIVE_BYTES = 256 << 20
-MAX_UNPACKED_BYTES = 1 << 30
+MAX_UNRECORD_FILES_BYTES = 1 << 30
 _FOLDER = "folder"  # StoredRun.source of a plain run folder
 
 
@@ -164,7 +163,7 @@ def _member_rel(member: tarfile.TarInfo, stem: str) -> tuple[str, str]:
     parts = name.split("/")
     if name.startswith("/") or "\\" in name or any(p in ("", ".", "..") for p in parts):
         raise Refused(f"member {name!r} has an unsafe name")
-    if len(parts) != 4 or parts[0] != stem or parts[3] not in PACKED \
+    if len(parts) != 4 or parts[0] != stem or parts[3] not in RECORD_FILES \
             or any(p.startswith(".") for p in parts):
         raise Refused(f"member {name!r} is not {stem}/<algo>/seed<k>/<run file>")
     if member.size > MAX_FILE_BYTES:
@@ -181,8 +180,8 @@ def parse_archive(data: bytes, stem: str) -> dict[str, dict[str, bytes]]:
             for member in tar:
                 rel, name = _member_rel(member, stem)
                 total += member.size
-                if total > MAX_UNPACKED_BYTES:
-                    raise Refused(f"members are over {MAX_UNPACKED_BYTES >> 20} MiB in all")
+                if total > MAX_UNRECORD_FILES_BYTES:
+                    raise Refused(f"members are over {MAX_UNRECORD_FILES_BYTES >> 20} MiB in all")
                 if name in runs.get(rel, {}):
                     raise Refused(f"member {member.name!r} appears twice")
                 f = tar.extractfile(member)
@@ -275,7 +274,7 @@ def _subfolders(folder: Path, rel: str) -> tuple[list[tuple[str, Path]], list[St
 
 def _unsafe_file(run_dir: Path) -> str | None:
     """Why a run folder's files cannot be read as they are, or None."""
-    for name in PACKED:
+    for name in RECORD_FILES:
         try:
             mode = os.lstat(run_dir / name).st_mode
         except OSError:
