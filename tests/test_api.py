@@ -13,7 +13,7 @@ import torch
 
 import offbench
 from offbench.errors import DamagedDataError, InvalidInputError
-from offbench.train.runs import read_json, read_jsonl, run_path
+from offbench.runs import read_json, read_jsonl, run_path
 from tests._agent_fixtures import install_cartpole
 from tests._docs import docs_text
 
@@ -33,8 +33,9 @@ def test_the_readme_snippet_runs(tmp_path):
 
 
 def test_import_offbench_imports_no_torch():
-    code = ("import sys, offbench; offbench.fit, offbench.load_agent, offbench.evaluate; "
-            "assert 'torch' not in sys.modules, 'torch imported'; "
+    # the API itself (torch) loads when first asked for
+    code = ("import sys, offbench; assert 'torch' not in sys.modules, 'torch imported'; "
+            "offbench.fit, offbench.load_agent, offbench.evaluate; "
             "import offbench.train.loop; assert callable(offbench.fit); "
             "assert offbench.train.__name__ == 'offbench.train'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -19,6 +19,7 @@ from offbench.report.packing import pack_runs
 from offbench.report.qerror import DEFAULT_ALGOS, qerror_basename, run_qerror
 from offbench.report.site import build_site
 from offbench.report.site.server import default_site, make_server, site_folder, url_of
+from offbench.runs import CHECKPOINT
 from offbench.train import DEFAULT_RUNS, parse_seeds
 
 leaderboard_app = typer.Typer(
@@ -120,7 +121,7 @@ def pack_cmd(
     runs: Annotated[str, typer.Option("--runs", help="The runs folder whose dataset folders "
                                       "to pack.")] = DEFAULT_RUNS,
     drop_checkpoints: Annotated[bool, typer.Option(
-        "--drop-checkpoints", help="Delete the runs' checkpoint.pt files (an archive keeps "
+        "--drop-checkpoints", help=f"Delete the runs' {CHECKPOINT} files (an archive keeps "
         "none; qerror needs them, so run it first).")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
 ) -> None:

@@ -23,6 +23,7 @@ from offbench.report.leaderboard import build_leaderboards
 from offbench.report.qerror import run_qerror
 from offbench.report.site import build_site
 from offbench.report.submit import check_committed_sweep, check_sweep_like_for_like
+from offbench.runs import can_resume, run_path
 from offbench.sweep import driver
 from offbench.sweep.costs import estimate
 from offbench.sweep.local import LocalBackend
@@ -30,7 +31,6 @@ from offbench.sweep.protocol import cells_of, grid_points, load_protocol
 from offbench.sweep.view import SweepView
 from offbench.train import parse_seeds
 from offbench.train.loggers import resolve_loggers
-from offbench.train.runs import CHECKPOINT, run_path
 from offbench.train.seeds import available_cores
 
 _BACKENDS = ("local", "ray")
@@ -225,7 +225,7 @@ def _check_tables_folder(proto, dry_run: bool) -> None:
 
 def _have_checkpoints(proto, algos: list[str], dataset_id: str) -> bool:
     """Q errors need each run's final weights; runs from a clean clone have none."""
-    return all((run_path(proto.runs, dataset_id, a, s) / CHECKPOINT).exists()
+    return all(can_resume(run_path(proto.runs, dataset_id, a, s))
                for a in algos for s in proto.seeds)
 
 

@@ -1,18 +1,8 @@
-"""Run folders: what a run leaves behind, and the run group that writes it.
+"""The run group: the folders of seeds trained together, from open to summary.
 
-    <out>/<dataset id, '/' -> '__'>/<algo>/seed<k>/
-        config.json     agent config, run protocol, algo, dataset id + sha256, versions
-        metrics.jsonl   one line per log interval: {"update": u, <metric>: mean, ...}
-        evals.jsonl     one line per evaluation: {"update", "returns", "mean_return", "normalized"}
-        checkpoint.pt   agent + optimizer + RNG state at the last evaluation (for --resume)
-        summary.json    written last; a run without it is incomplete
-        .lock           held while a process writes the folder
-        tb/             with --logger tensorboard: one TensorBoard event file (a copy of
-                        the JSONL; see offbench.train.loggers)
-
-The leaderboard builder reads exactly these names. A :class:`RunGroup` owns the folders
-of the seeds trained together: it opens them under the resume/overwrite rules, logs,
-records evaluations, checkpoints and finishes. The checkpoint format lives here only.
+A :class:`RunGroup` opens them under the resume/overwrite rules (:mod:`offbench.runs.reuse`),
+logs, records evaluations, checkpoints and finishes; :func:`provenance` is what a run's
+config records.
 """
 
 from __future__ import annotations
@@ -20,151 +10,55 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import io
 import json
 import math
 import os
+import platform
 import shutil
 import subprocess
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
-from filelock import FileLock, Timeout
 
-from offbench.errors import (
-    BadProtocolError,
-    BusyError,
-    DamagedDataError,
-    DivergedError,
-    InvalidInputError,
-    OffbenchError,
+from offbench._version import __version__
+from offbench.agents.registry import algo_origin
+from offbench.envs.evaluate import env_kwargs_of, eval_seed
+from offbench.errors import BadProtocolError, DivergedError, OffbenchError
+from offbench.fs import atomic_write, remove_stale_temps
+from offbench.runs.checkpoint import load_checkpoint, save_checkpoint
+from offbench.runs.files import (
+    CHECKPOINT,
+    CONFIG,
+    EVALS,
+    METRICS,
+    RUN_FILES,
+    SUMMARY,
+    TB_DIR,
+    History,
+    append_jsonl,
+    damaged,
+    ensure_writable,
+    has_run_files,
+    is_complete,
+    locked,
+    read_json,
+    read_jsonl,
+    write_json,
 )
-from offbench.fs import atomic_write, make_dirs, remove_stale_temps
-from offbench.train.loggers import TB_DIR, History
-from offbench.train.protocol import spelled
-
-CONFIG = "config.json"
-METRICS = "metrics.jsonl"
-EVALS = "evals.jsonl"
-CHECKPOINT = "checkpoint.pt"
-SUMMARY = "summary.json"
-LOCK = ".lock"
-RUN_FILES = (CONFIG, METRICS, EVALS, CHECKPOINT, SUMMARY)
-_PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision")
+from offbench.runs.reuse import check_same_run
 
 # Set in worker processes: a worker whose parent died stops at its next log point.
 _PARENT_PID: int | None = None
 
 
-def run_path(out: str | Path, dataset_id: str, algo: str, seed: int) -> Path:
-    """Where one seed's run of ``algo`` on ``dataset_id`` lives under ``out``."""
-    safe_algo = algo.replace(":", ".").replace("/", "_")
-    return Path(out) / dataset_id.replace("/", "__") / safe_algo / f"seed{seed}"
-
-
-def ensure_writable(out: str | Path) -> Path:
-    """Create ``out`` and prove a file can be written there, or fail with one line."""
-    path = Path(out)
-    try:
-        make_dirs(path)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".probe-"):
-            pass
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise InvalidInputError(
-            f"cannot write runs to '{out}' ({reason}); pass a writable --out"
-        ) from None
-    return path
-
-
-def write_json(path: Path, obj: Any) -> None:
-    atomic_write(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
-
-
-def read_json(path: Path) -> Any:
-    try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise _damaged(path, f"unreadable JSON ({type(exc).__name__})") from None
-
-
-def append_jsonl(path: Path, record: dict[str, Any]) -> None:
-    """Append one complete line (a crash can only cut the last line, which readers skip)."""
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(record, sort_keys=True) + "\n")
-
-
-def read_jsonl(path: Path, strict: bool = False) -> list[dict[str, Any]]:
-    """Every complete record of a JSONL file; a cut-off last line (no newline) is ignored.
-
-    ``strict``: a complete line that is not a record with an integer ``update`` is damage.
-    """
-    if not path.exists():
-        return []
-    return parse_jsonl(path.read_bytes(), strict, path)
-
-
-def parse_jsonl(data: bytes | None, strict: bool = False, path: Path | None = None
-                ) -> list[dict[str, Any]]:
-    """:func:`read_jsonl` of a file's bytes (None: no file, no records); ``path`` names
-    the file in a ``strict`` error."""
-    records: list[dict[str, Any]] = []
-    if data is None:
-        return records
-    lines = data.decode("utf-8", errors="replace").split("\n")
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            record = None
-        if isinstance(record, dict) and type(record.get("update")) is int:
-            records.append(record)
-        elif strict and i < len(lines) - 1:
-            raise _damaged(path, f"line {i + 1} is not a run record")
-    return records
-
-
-def _damaged(path: Path, what: str) -> DamagedDataError:
-    return DamagedDataError(
-        f"{path} is damaged ({what}); pass --overwrite to start the run again, or delete "
-        f"{Path(path).parent}"
-    )
-
-
-def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` through the atomic writer: a kill never leaves a torn checkpoint.
-
-    Serialized in memory first: torch's writer turns a full disk into a RuntimeError
-    ("unexpected pos"), while the plain write gives the OSError (ENOSPC) it is."""
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write(path, buf.getvalue())
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read and check a checkpoint onto the CPU; weights only, so it cannot run code."""
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user problem
-        raise _damaged(path, f"cannot be read as a weights-only checkpoint: "
-                                 f"{type(exc).__name__}") from None
-    kinds = {"algo": str, "config": dict, "agent": dict, "generator": torch.Tensor,
-             "torch_rng": torch.Tensor, "train_time_s": (int, float),
-             "eval_time_s": (int, float)}
-    bad = [k for k, t in kinds.items() if not isinstance(ckpt.get(k) if isinstance(ckpt, dict)
-                                                          else None, t)]
-    if not isinstance(ckpt, dict) or type(ckpt.get("update")) is not int or ckpt["update"] < 0:
-        bad.insert(0, "update")
-    if bad:
-        raise _damaged(path, f"missing or wrong '{bad[0]}'")
-    return ckpt
+def stop_when_orphaned(parent: int) -> None:
+    """In a worker process: stop at the next log point once ``parent`` has died."""
+    global _PARENT_PID
+    _PARENT_PID = parent
 
 
 @functools.lru_cache(maxsize=1)
@@ -186,146 +80,9 @@ def git_commit() -> str | None:
         return None
 
 
-@contextlib.contextmanager
-def locked(run_dirs: list[Path]) -> Iterator[None]:
-    """Hold every run folder's lock, or fail at once with :class:`BusyError`."""
-    with contextlib.ExitStack() as stack:
-        for run_dir in run_dirs:
-            ensure_writable(run_dir)
-            lock = FileLock(str(Path(run_dir) / LOCK), timeout=0)
-            try:
-                stack.enter_context(lock)
-            except Timeout:
-                raise BusyError(
-                    f"{run_dir} is being written by another offbench process; wait for it "
-                    "to finish or pass another --out"
-                ) from None
-        yield
-
-
-def resume_point(run_dir: Path) -> tuple[int, bool] | None:
-    """(checkpointed update, complete) of a run folder, or None when it has no checkpoint."""
-    if not (run_dir / CHECKPOINT).exists():
-        return None
-    return load_checkpoint(run_dir / CHECKPOINT)["update"], (run_dir / SUMMARY).exists()
-
-
-def standing(algo: str, config: Any, protocol: Any, dataset, run_dir: Path
-             ) -> tuple[str, int]:
-    """Where a folder stands for a plain ``offbench eval`` (no --resume, no --overwrite):
-    ("empty", 0), ("complete", n) for a finished run of the same run, else refused
-    with the flag that continues or replaces it. Reads only."""
-    if not any((run_dir / name).exists() for name in RUN_FILES):
-        return "empty", 0
-    update = None
-    if (run_dir / CHECKPOINT).exists():
-        ckpt = load_checkpoint(run_dir / CHECKPOINT)
-        update = ckpt["update"]
-        differ = run_difference(run_dir, algo, config, protocol, dataset, ckpt)
-        if differ:
-            raise OffbenchError(
-                f"{run_dir} already holds a run with other options ({_told(*differ)}); pass "
-                "--overwrite to replace it, or another --out")
-        if update == protocol.num_updates and (run_dir / SUMMARY).exists():
-            return "complete", update
-    at = f"checkpoint at update {update}" if update is not None else "no checkpoint yet"
-    raise OffbenchError(
-        f"{run_dir} holds an unfinished run ({at}); pass --resume to continue it, "
-        "--overwrite to start it again, or another --out")
-
-
-def run_difference(run_dir: Path, algo: str, config: Any, protocol: Any, dataset,
-                   ckpt: dict[str, Any] | None = None) -> tuple[str, Any, Any] | None:
-    """The first field in which a run folder holds another run than the one asked for:
-    (field, the run's value, the value asked for), or None when it is the same run.
-
-    Compared, in this order: the algorithm, the dataset id, the dataset's sha256 (the
-    file installed now against the one the run trained on), the run protocol (all but
-    num_updates, which a resume may extend) and the agent config, as ``config.json``
-    records them and then, given ``ckpt``, as the checkpoint does. A ``config.json`` that
-    is missing, unreadable or of the wrong shape is damage (raised), never trained past.
-    The one comparison behind ``--resume``, a plain rerun's standing and the sweep's
-    resumed cells (its workers resume through ``run_seeds``).
-    """
-    asked = _identity(algo, dataclasses.asdict(config), dataclasses.asdict(protocol),
-                      {"id": dataset.id, "sha256": dataset.sha256})
-    records = [_identity(*_recorded(run_dir / CONFIG))]
-    if ckpt is not None:
-        records.append(_identity(ckpt["algo"], ckpt["config"], ckpt.get("protocol") or {}))
-    for record in records:
-        for name, have in record.items():
-            if name in asked and have != asked[name]:
-                return name, have, asked[name]
-    return None
-
-
-def check_same_run(run_dir: Path, algo: str, config: Any, protocol: Any, dataset,
-                   ckpt: dict[str, Any] | None = None) -> None:
-    """Refuse to resume a folder holding another run (:func:`run_difference`), in one line
-    naming the field, both values and the fix."""
-    differ = run_difference(run_dir, algo, config, protocol, dataset, ckpt)
-    if differ is None:
-        return
-    name, have = differ[:2]
-    if name == "dataset sha256":
-        fix = "reinstall the data it trained on"
-    elif name in ("algo", "dataset"):
-        fix = f"resume with --{name} {have}"
-    else:
-        fix = f"resume with {spelled(name, have)}"
-    raise BadProtocolError(
-        f"cannot resume {run_dir}: {_told(*differ)}; {fix}, or start a new run with another "
-        "--out (or --overwrite to replace this one)")
-
-
-def _told(name: str, have: Any, want: Any) -> str:
-    if name == "dataset sha256":  # 16 hex digits tell two files apart; 64 fill the line
-        have, want = (v[:16] if isinstance(v, str) else v for v in (have, want))
-        return (f"the run's dataset has sha256 {have}..., the dataset installed under "
-                f"that id now {want}...")
-    return f"the run's {name} is {have!r}, this command asks for {want!r}"
-
-
-def _identity(algo: Any, config: dict, protocol: dict, dataset: dict | None = None
-              ) -> dict[str, Any]:
-    """What makes two runs the same run, flat and as JSON types (config.json holds lists
-    where the config holds tuples), in the order a difference is named."""
-    out = {"algo": algo}
-    if dataset is not None:
-        out.update({"dataset": dataset["id"], "dataset sha256": dataset["sha256"]})
-    out.update({k: v for k, v in protocol.items() if k in _PROTOCOL_KEYS and k != "num_updates"})
-    out.update({k: v for k, v in sorted(config.items()) if k not in _PROTOCOL_KEYS})
-    return json.loads(json.dumps(out, default=str))
-
-
-def _recorded(path: Path) -> tuple[Any, dict, dict, dict]:
-    """(algo, config, protocol, dataset) of a run's ``config.json``, or the damage named."""
-    if not path.is_file():
-        raise _damaged(path, "missing")
-    record = read_json(path)
-    kinds = {"algo": str, "config": dict, "protocol": dict, "dataset": dict}
-    bad = [k for k, t in kinds.items()
-           if not isinstance(record.get(k) if isinstance(record, dict) else None, t)]
-    if not bad:
-        dataset = record["dataset"]
-        bad = [f"dataset.{k}" for k, t in (("id", str), ("sha256", str | None))
-               if k not in dataset or not isinstance(dataset[k], t)]
-    if bad:
-        raise _damaged(path, f"missing or wrong '{bad[0]}'")
-    return record["algo"], record["config"], record["protocol"], record["dataset"]
-
-
 def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
                env_id: str) -> dict[str, Any]:
     """What ``config.json`` records: the agent config and the run protocol, kept apart."""
-    import platform
-
-    import gymnasium as gym
-
-    from offbench._version import __version__
-    from offbench.agents.registry import algo_origin
-    from offbench.envs.evaluate import env_kwargs_of, eval_seed
-
     return {
         "algo": algo,
         "algo_class": f"{agent_cls.__module__}:{agent_cls.__qualname__}",
@@ -431,7 +188,7 @@ class RunGroup:
         return self.ckpts is not None
 
     def _check_free(self, run_dir: Path) -> None:
-        held = any((run_dir / name).exists() for name in RUN_FILES)
+        held = has_run_files(run_dir)
         if held and not (self.resume or self.overwrite):
             raise OffbenchError(
                 f"{run_dir} already holds a run; pass --resume to continue it, --overwrite to "
@@ -457,7 +214,7 @@ class RunGroup:
                 f"{self.dirs[0]} is already at update {update}, beyond --steps "
                 f"{self.protocol.num_updates}; resume with --steps {update} or more")
         self.complete = (update == self.protocol.num_updates
-                         and all((d / SUMMARY).exists() for d in self.dirs))
+                         and all(is_complete(d) for d in self.dirs))
         if self.complete:
             return
         for run_dir in self.dirs:
@@ -559,7 +316,7 @@ class RunGroup:
         for cfg, run_dir, best in zip(self.configs, self.dirs, self.bests, strict=True):
             evals = read_jsonl(run_dir / EVALS, strict=True)
             if not evals or best is None:
-                raise _damaged(run_dir / EVALS, "no evaluation recorded")
+                raise damaged(run_dir / EVALS, "no evaluation recorded")
             final = evals[-1]
             summary = {
                 "status": "complete", "algo": self.algo, "dataset_id": dataset.id,
@@ -588,7 +345,7 @@ def _keep_upto(run_dir: Path, update: int) -> None:
         kept = [r for r in records if r["update"] <= update]
         steps = [r["update"] for r in kept if r.get("phase") is None]
         if any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
-            raise _damaged(path, "records out of order or duplicated")
+            raise damaged(path, "records out of order or duplicated")
         if name == EVALS and (not kept or kept[-1]["update"] != update):
-            raise _damaged(path, f"no evaluation at the checkpoint's update {update}")
+            raise damaged(path, f"no evaluation at the checkpoint's update {update}")
         atomic_write(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))
