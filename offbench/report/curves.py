@@ -24,11 +24,9 @@ import numpy as np  # noqa: E402
 
 from offbench.agents.registry import display_label, display_order  # noqa: E402
 from offbench.report import stats  # noqa: E402
+from offbench.report.palette import algo_color  # noqa: E402
 from offbench.report.runs_index import Run, RunIndex  # noqa: E402
 
-# A fixed palette in a fixed order keeps each algorithm's colour the same in every figure.
-COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
-          "#7f7f7f", "#bcbd22", "#17becf"]
 # PNG metadata Matplotlib would stamp (its version) is dropped, so rebuilds are byte-identical.
 PNG_METADATA = {"Software": None}
 
@@ -70,13 +68,13 @@ def plot_dataset(index: RunIndex, dataset_id: str, window: int = 5, reps: int = 
     fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), dpi=100,
                              squeeze=False)
     for ax, (key, label) in zip(axes[0], panels, strict=True):
-        for i, algo in enumerate(algos):
+        for algo in algos:
             rs = runs[algo]
             updates, values, raw = seed_curves(rs, key, window)
             if updates.size == 0:
                 continue
             mid, lo, hi = mean_band(values, reps, seed)
-            color = COLORS[i % len(COLORS)]
+            color = algo_color(algo)  # the site's colour too
             ax.scatter(updates, raw.mean(axis=0), color=color, s=10, alpha=0.55, lw=0)
             ax.plot(updates, mid, color=color, lw=1.8, label=f"{display_label(algo)} (n={len(rs)})")
             ax.fill_between(updates, lo, hi, color=color, alpha=0.2, lw=0)

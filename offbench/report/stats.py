@@ -13,7 +13,10 @@ committed tables must be reproducible to the byte:
   sample keeps the same number of runs per task. The RNG is seeded: the same scores give
   the same interval every time.
 - Probability of improvement P(A > B) = U / (n_A n_B), U the Mann-Whitney statistic with
-  ties counted 1/2.
+  ties counted 1/2; across tasks, the mean of the per-task probabilities (every task
+  weighs the same, however many seeds it has).
+- A performance profile is the run-score distribution: at each threshold tau, the
+  fraction of runs (seeds pooled over tasks) whose score is strictly above tau.
 """
 
 from __future__ import annotations
@@ -124,6 +127,67 @@ def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
     if x.size == 0 or y.size == 0:
         raise ValueError("probability of improvement needs scores on both sides")
     return float(((x > y).sum() + 0.5 * (x == y).sum()) / (x.size * y.size))
+
+
+def performance_profile(scores, taus: Sequence[float]) -> np.ndarray:
+    """Fraction of ``scores`` (pooled) strictly above each of ``taus``."""
+    x = np.asarray(scores, dtype=np.float64).ravel()
+    if x.size == 0:
+        raise ValueError("a performance profile needs at least one score")
+    t = np.asarray(taus, dtype=np.float64)
+    return (x[None, :] > t[:, None]).mean(axis=1)
+
+
+def profile_band(scores, taus: Sequence[float], reps: int = DEFAULT_REPS,
+                 level: float = 0.95, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray]:
+    """Pointwise percentile-bootstrap band of the profile, seeds resampled within each task
+    (``scores`` as :func:`bootstrap_distribution` takes them)."""
+    t = np.asarray(taus, dtype=np.float64)
+
+    def fractions(x: np.ndarray, axis: int) -> np.ndarray:  # (reps, n) -> (reps, taus)
+        return (np.moveaxis(x, axis, -1)[..., None] > t).mean(axis=-2)
+
+    boot = bootstrap_distribution(scores, fractions, reps, seed)
+    tail = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.percentile(boot, [tail, 100.0 - tail], axis=0)
+    return lo, hi
+
+
+def average_probability_of_improvement(pairs: Sequence[tuple[Sequence[float], Sequence[float]]]
+                                       ) -> float:
+    """Mean over tasks of P(X > Y), one (scores of X, scores of Y) pair per task."""
+    if not pairs:
+        raise ValueError("probability of improvement needs at least one task")
+    return float(np.mean([probability_of_improvement(a, b) for a, b in pairs]))
+
+
+def _resampled_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) of each resample: x is (reps, n_x), y (reps, n_y); in slices of resamples
+    so that many seeds never need a reps x n_x x n_y array at once."""
+    step = max(1, 4_000_000 // max(1, x.shape[1] * y.shape[1]))
+    out = np.empty(x.shape[0], dtype=np.float64)
+    for i in range(0, x.shape[0], step):
+        a, b = x[i:i + step, :, None], y[i:i + step, None, :]
+        out[i:i + step] = ((a > b).mean(axis=(1, 2)) + 0.5 * (a == b).mean(axis=(1, 2)))
+    return out
+
+
+def improvement_ci(pairs: Sequence[tuple[Sequence[float], Sequence[float]]],
+                   reps: int = DEFAULT_REPS, level: float = 0.95, seed: int = DEFAULT_SEED
+                   ) -> tuple[float, float]:
+    """Bootstrap CI of :func:`average_probability_of_improvement`: each task's seeds of
+    each side resampled independently (stratified by task, as rliable does)."""
+    if not pairs:
+        raise ValueError("probability of improvement needs at least one task")
+    rng = np.random.default_rng(seed)
+    total = np.zeros(reps, dtype=np.float64)
+    for a, b in pairs:
+        x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        if x.size == 0 or y.size == 0:
+            raise ValueError("probability of improvement needs scores on both sides")
+        total += _resampled_improvement(x[rng.integers(0, x.size, size=(reps, x.size))],
+                                        y[rng.integers(0, y.size, size=(reps, y.size))])
+    return percentile_ci(total / len(pairs), level)
 
 
 def difference_ci(

@@ -13,6 +13,7 @@ import json
 from typing import Any
 
 from offbench.report.leaderboard import _fmt, _listing, grid_lines
+from offbench.report.palette import algo_color
 from offbench.report.runs_index import Run, RunIndex, dataset_folder
 from offbench.report.site.html import cell, dl, esc, figure, layout_of, rounded, table
 
@@ -147,11 +148,9 @@ def curve_figures(index: RunIndex, did: str, window: int, reps: int, seed: int
 
 def _curve_figure(did: str, runs: dict, key: str, label: str, window: int, reps: int,
                   seed: int) -> dict[str, Any]:
-    from offbench.report.curves import COLORS
-
-    data = [trace for i, (algo, rs) in enumerate(runs.items())
+    data = [trace for algo, rs in runs.items()
             for trace in _algo_traces(algo, rs, key, label, window, reps, seed,
-                                      COLORS[i % len(COLORS)])]
+                                      algo_color(algo))]
     layout = layout_of(f"{did}: {label}, mean over seeds with 95% bootstrap band",
                        "gradient updates", f"{label} (centred moving avg, {window} evals)")
     layout["legend"] = {"title": {"text": "click to hide / show"}}

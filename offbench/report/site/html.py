@@ -80,8 +80,9 @@ def table(table_id: str, headers: list[tuple[str, str]], rows: list[str],
     cls = ' class="sortable"' if sortable else ""
     head = "".join(f'<th data-type="{kind}" scope="col">{esc(label)}</th>'
                    for label, kind in headers)
-    return (f'<table id="{esc(table_id)}"{cls}>\n<thead><tr>{head}</tr></thead>\n<tbody>\n'
-            + "\n".join(rows) + "\n</tbody>\n</table>\n")
+    # inside its own scrolling box: a wide table scrolls there, never the page (400 px)
+    return (f'<div class="scroll">\n<table id="{esc(table_id)}"{cls}>\n<thead><tr>{head}'
+            '</tr></thead>\n<tbody>\n' + "\n".join(rows) + "\n</tbody>\n</table>\n</div>\n")
 
 
 def dl(items: list[tuple[str, str]]) -> str:

@@ -1,14 +1,18 @@
-"""The site's front page: the cross-dataset summary (one row per algorithm and dataset,
-sortable, filterable by environment and quality level), the aggregate IQM across
-datasets and per quality level, and the list of dataset cards. Numbers are the
-per-dataset JSON documents' and ``leaderboard.aggregate``'s, the README's own."""
+"""The site's front page: the datasets x algorithms matrix (``site.front``), the aggregate
+IQM across datasets and per quality level, performance profiles and the probability of
+improvement, then every (algorithm, dataset) row as a flat list (sortable, filterable by
+environment and quality level) and the list of dataset cards. Numbers are the
+per-dataset JSON documents', ``leaderboard.aggregate``'s and ``overview``'s; algorithms
+in the registry's fixed order everywhere, each in its one colour (``palette``)."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate, level_aggregates, quality
-from offbench.report.site import cards, dataset_page
+from offbench.report.overview import board_algos
+from offbench.report.palette import algo_color
+from offbench.report.site import cards, dataset_page, front
 from offbench.report.site.html import cell, esc, figure, layout_of, rounded, table
 
 RESULT_HEADERS = [("algorithm", "text"), ("dataset", "text"), ("environment", "text"),
@@ -48,29 +52,31 @@ def _select(key: str, label: str, values: list[str]) -> str:
 def aggregate_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str:
     agg = aggregate(docs, reps, seed)
     n_norm = sum(d["score"] == "normalized" for d in docs)
-    algos = sorted(agg, key=lambda a: (-(agg[a]["iqm"] or 0.0), a))
+    algos = [a for a in board_algos(docs) if a in agg]  # the matrix's order, not by rank
     rows = []
     for a in algos:
         iqm, (lo, hi), n = agg[a]["iqm"], agg[a]["iqm_ci"], agg[a]["datasets"]
-        rows.append(f"<tr>{cell(esc(a), a)}{cell(_fmt(iqm), iqm)}"
+        rows.append(f"<tr>{cell(front.swatch(a) + esc(a), a)}{cell(_fmt(iqm), iqm)}"
                     f"{cell(f'[{_fmt(lo)}, {_fmt(hi)}]', lo)}{cell(f'{n}/{n_norm}', n)}"
                     f"{cell(str(agg[a]['runs']), agg[a]['runs'])}</tr>")
     heads = [("algorithm", "text"), ("aggregate IQM", "num"), ("95% CI", "num"),
              ("datasets", "num"), ("runs", "num")]
-    html = ["<h2>Aggregate across datasets</h2>\n",
+    html = ['<h2 id="aggregate">Aggregate across datasets</h2>\n',
             f"<p>The IQM of every seed's final normalized score on the {n_norm} dataset(s) "
             "with reference scores, its 95% CI resampling seeds within each dataset.</p>\n",
             table("aggregate", heads, rows)]
     if algos:
         bars = {"type": "bar", "x": algos, "y": [agg[a]["iqm"] for a in algos],
-                "marker": {"color": "#1f77b4"}, "name": "aggregate IQM",
+                "marker": {"color": [algo_color(a) for a in algos]}, "name": "aggregate IQM",
                 "error_y": {"type": "data", "symmetric": False,
                             "array": rounded([agg[a]["iqm_ci"][1] - agg[a]["iqm"]
                                               for a in algos]),
                             "arrayminus": rounded([agg[a]["iqm"] - agg[a]["iqm_ci"][0]
                                                    for a in algos])},
                 "hovertemplate": "%{x}: IQM %{y:.1f}<extra></extra>"}
-        layout = layout_of("aggregate IQM with 95% CI", "algorithm", "normalized score")
+        runs = sum(agg[a]["runs"] for a in algos)
+        layout = layout_of(f"Aggregate IQM with 95% CI<br>normalized score, {n_norm} datasets,"
+                           f" {runs} runs", "algorithm", "normalized score")
         html.append(figure("aggregate-plot", {"data": [bars], "layout": layout}))
     return "".join(html)
 
@@ -80,11 +86,11 @@ def levels_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str:
     levels = level_aggregates(docs, reps, seed)
     if not levels:
         return ""
-    algos = sorted({a for agg in levels.values() for a in agg})
+    algos = [a for a in board_algos(docs) if any(a in agg for agg in levels.values())]
     heads = [("algorithm", "text")] + [(f"{lv} IQM [95% CI]", "num") for lv in levels]
     rows = []
     for a in algos:
-        cells = [cell(esc(a), a)]
+        cells = [cell(front.swatch(a) + esc(a), a)]
         for agg in levels.values():
             x = agg.get(a)
             cells.append(cell("-", cls="num") if x is None else cell(
@@ -92,7 +98,8 @@ def levels_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str:
         rows.append("<tr>" + "".join(cells) + "</tr>")
     counts = ", ".join(f"{lv}: {max(x['datasets'] for x in agg.values())}"
                        for lv, agg in levels.items())
-    return ("<h2>Aggregate per quality level</h2>\n<p>The same pooled IQM over the datasets "
+    return ('<h2 id="levels">Aggregate per quality level</h2>\n'
+            "<p>The same pooled IQM over the datasets "
             f"of one level (datasets per level: {esc(counts)}).</p>\n"
             + table("levels", heads, rows))
 
@@ -113,28 +120,46 @@ def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
     heads = [("dataset", "text"), ("environment", "text"), ("quality", "text"),
              ("steps", "num"), ("episodes", "num"), ("size (bytes)", "num"),
              ("leaderboard", "text")]
-    return ("<h2>Datasets</h2>\n<p>A card per standard dataset: spaces, returns, reference "
+    return ('<h2 id="datasets">Datasets</h2>\n'
+            "<p>A card per standard dataset: spaces, returns, reference "
             "scores, checksums and the commands that make and fetch it.</p>\n"
             + table("datasets", heads, rows))
 
 
-def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps: int,
-           seed: int) -> str:
+SECTIONS = (("matrix", "matrix"), ("aggregate", "aggregate"), ("levels", "per level"),
+            ("profiles", "profiles"), ("improvement", "P(improvement)"),
+            ("all-rows", "all rows"), ("datasets", "datasets"))
+
+
+def all_rows_section(docs: list[dict[str, Any]]) -> str:
+    """The flat list, one row per (algorithm, dataset): the second view of the matrix."""
     envs = sorted({env_of(d) for d in docs if d["rows"]})
     levels = sorted({quality(d["dataset"]["dataset_id"]) for d in docs if d["rows"]})
     return "".join([
+        '<h2 id="all-rows">All rows</h2>\n<p>Every algorithm on every dataset, one row '
+        "each: the IQM of its final score over seeds with a 95% bootstrap CI (normalized "
+        "score, raw return where a dataset has no reference scores). Click a column header "
+        "to sort; click a dataset for its table, curves and runs.</p>\n",
+        '<p class="filters">', _select("env", "environment", envs),
+        _select("quality", "quality level", levels), "</p>\n",
+        table("results", RESULT_HEADERS, result_rows(docs))])
+
+
+def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps: int,
+           seed: int) -> str:
+    links = " ".join(f'<a href="#{k}">{esc(label)}</a>' for k, label in SECTIONS)
+    return "".join([
         "<p>Built by <code>offbench leaderboard build</code> from the recorded runs; the "
-        "same numbers as the Markdown tables beside it. Each row: one algorithm on one "
-        "dataset, the IQM of its final score over seeds with a 95% bootstrap CI "
-        "(normalized score, raw return where a dataset has no reference scores). Click a "
-        "column header to sort; click a dataset for its table, curves and runs.</p>\n",
+        "same numbers as the Markdown tables beside it.</p>\n",
         f'<p class="note">{esc(STATS_NOTE.format(reps=reps, seed=seed))}</p>\n',
         "".join(f'<p class="submission">Submission: {esc(x)}</p>\n'
                 for x in sorted({d["label"] for d in docs if d.get("label")})),
-        '<p class="filters">', _select("env", "environment", envs),
-        _select("quality", "quality level", levels), "</p>\n",
-        table("results", RESULT_HEADERS, result_rows(docs)),
+        f'<nav class="sections" aria-label="sections">{links}</nav>\n',
+        front.matrix_section(docs),
         aggregate_section(docs, reps, seed),
         levels_section(docs, reps, seed),
+        front.profiles_section(docs, reps, seed),
+        front.improvement_section(docs, reps, seed),
+        all_rows_section(docs),
         cards_section(entries, {d["dataset"]["dataset_id"] for d in docs}),
     ])
