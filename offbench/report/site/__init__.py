@@ -5,7 +5,8 @@ Layout (every link relative, so it works from ``file://`` and from any static se
 rooted anywhere at or above ``site/``)::
 
     site/index.html                      cross-dataset summary, aggregate, dataset list
-    site/datasets/<stem>.html            one dataset's table, curves, P(A beats B)
+    site/datasets/<stem>.html            one dataset's table, Q error (grid worlds), curves,
+                                         P(A beats B)
     site/cards/<stem>.html  (+ -coverage.png for grid worlds)   dataset cards
     site/configs/<stem>.html             every included run's config, one section per run
     site/assets/plotly.min.js  site.js  site.css                the only scripts
@@ -36,7 +37,7 @@ SITE = "site"  # the folder inside a leaderboard folder
 def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict[str, dict],
            window: int, reps: int, seed: int) -> dict[str, bytes | str]:
     """Every file of the site by its path inside it."""
-    from offbench.report.site import assets, cards, dataset_page, index_page
+    from offbench.report.site import assets, cards, dataset_page, index_page, qerror_section
     from offbench.report.site.html import page
 
     files: dict[str, bytes | str] = {
@@ -49,7 +50,8 @@ def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict
     for doc in docs:
         did = doc["dataset"]["dataset_id"]
         card = cards.page_name(did) if did in entries else None
-        body, configs = dataset_page.render(doc, index, card, window, reps, seed)
+        body, configs = dataset_page.render(doc, index, card, window, reps, seed,
+                                            qerror_section.read_qerror(out, did))
         files[dataset_page.page_name(did)] = page(f"Leaderboard: {did}", body, "../",
                                                   plots=True)
         if configs is not None:

@@ -15,6 +15,7 @@ from typing import Any
 from offbench.report.leaderboard import _fmt, _listing, grid_lines
 from offbench.report.palette import algo_color
 from offbench.report.runs_index import Run, RunIndex, dataset_folder
+from offbench.report.site import qerror_section
 from offbench.report.site.html import cell, dl, esc, figure, layout_of, rounded, table
 
 CONFIGS = "configs"  # configs/<stem>.html: every included run's config, one page per dataset
@@ -151,7 +152,7 @@ def _curve_figure(did: str, runs: dict, key: str, label: str, window: int, reps:
     data = [trace for algo, rs in runs.items()
             for trace in _algo_traces(algo, rs, key, label, window, reps, seed,
                                       algo_color(algo))]
-    layout = layout_of(f"{did}: {label}, mean over seeds with 95% bootstrap band",
+    layout = layout_of(f"{did}: {label}<br>mean over seeds, 95% bootstrap band",
                        "gradient updates", f"{label} (centred moving avg, {window} evals)")
     layout["legend"] = {"title": {"text": "click to hide / show"}}
     return {"data": data, "layout": layout}
@@ -225,8 +226,10 @@ def _pair_cell(found: dict, a: str, b: str) -> str:
 
 
 def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window: int,
-           reps: int, seed: int) -> tuple[str, str | None]:
-    """The page's body, and the body of its configs page (None: no runs to link)."""
+           reps: int, seed: int, qerror: dict[str, Any] | None = None
+           ) -> tuple[str, str | None]:
+    """The page's body, and the body of its configs page (None: no runs to link);
+    ``qerror``: the grid world's Q-error document, shown after the table."""
     did = doc["dataset"]["dataset_id"]
     unit = "normalized score" if doc["score"] == "normalized" else "return (no reference scores)"
     has_runs = index is not None and bool(index.algos(did))
@@ -235,6 +238,7 @@ def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window
             table("leaderboard", headers(doc), table_rows(doc, index))]
     if not doc["rows"]:
         body.append("<p>No complete runs.</p>\n")
+    body.append(qerror_section.render(qerror, did))
     body.append("<h2>Learning curves</h2>\n")
     if has_runs:
         for div, fig in curve_figures(index, did, window, reps, seed):
