@@ -135,7 +135,7 @@ def improvement_section(docs: list[dict[str, Any]], reps: int, seed: int) -> str
                               "datasets, %{customdata[1]} runs of X<extra></extra>")}
     n = rows[0]["datasets"] if len({r["datasets"] for r in rows}) == 1 else None
     scope = f"{n} datasets" if n else "the datasets both ran (see the table)"
-    layout = layout_of(f"P({ref} > X)<br>normalized score, mean over {scope}",
+    layout = layout_of(f"P({esc(ref)} > X)<br>normalized score, mean over {scope}",
                        f"probability that {ref} beats X", "")
     layout["xaxis"]["range"] = [0, 1]
     layout["yaxis"]["autorange"] = "reversed"
