@@ -30,9 +30,9 @@ def env_group(dataset_id: str) -> str:
     return dataset_id.rsplit("/", 1)[0] if "/" in dataset_id else dataset_id
 
 
-def _level_key(dataset_id: str) -> tuple[int, str]:
+def _level_key(dataset_id: str) -> tuple[int, str, str]:
     level = quality(dataset_id)
-    return (LEVELS.index(level) if level in LEVELS else len(LEVELS), dataset_id)
+    return (LEVELS.index(level) if level in LEVELS else len(LEVELS), level, dataset_id)
 
 
 def best_of(cells: dict[str, dict[str, Any]]) -> list[str]:
