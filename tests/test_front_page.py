@@ -332,3 +332,27 @@ def test_the_grid_world_page_shows_its_q_error_tables(board, open_page):
     other = page.context.new_page()
     other.goto((board / "site" / "datasets" / f"{slug('test/alpha/expert-v0')}.html").as_uri())
     assert other.locator("#qerror").count() == 0
+
+
+def test_the_curve_pngs_draw_each_algorithm_in_its_site_colour(tmp_path):
+    """A board of cql and diql alone: drawn by position, they were blue and red; by the
+    palette, cql is red and diql orange, as on every other board and page."""
+    import io
+
+    import matplotlib.image
+
+    from offbench.report.curves import plot_dataset
+    from offbench.report.runs_index import scan_runs
+
+    for algo, finals in (("cql", [40, 50]), ("diql", [60, 70])):
+        for seed, final in enumerate(finals):
+            make_run(tmp_path, algo, seed, [0.0, final, 2.0 * final])
+    png = plot_dataset(scan_runs(tmp_path, lookup=False), "test/synth/cart-v0")
+    pixels = matplotlib.image.imread(io.BytesIO(png), format="png")[..., :3]
+    drawn = {tuple(p) for p in np.round(pixels.reshape(-1, 3) * 255).astype(int).tolist()}
+
+    def rgb(hex_colour: str) -> tuple[int, ...]:
+        return tuple(int(hex_colour[i:i + 2], 16) for i in (1, 3, 5))
+
+    assert rgb(algo_color("diql")) in drawn and rgb(algo_color("cql")) in drawn
+    assert rgb(algo_color("dql")) not in drawn  # the first colour, had it gone by position
