@@ -1,8 +1,9 @@
 """The site's front page for a researcher (issue 25): the datasets x algorithms matrix
 against the tables' JSON, the best per row, performance profiles and the probability of
 improvement (hand-computed), one colour per algorithm on every page, the Q-error tables on
-a grid world's page, and no element past the viewport at 400 and 1400 px, all in a real
-headless Chromium on a site built from small synthetic runs."""
+a grid world's page, and no element past the viewport at 400 and 1400 px (index, dataset
+pages, a grid world's card), all in a real headless Chromium on a site built from small
+synthetic runs."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from tests.test_site import browser  # noqa: F401 - the shared Chromium fixture
 REPS = 200
 NEW = "mynew"  # a method the registry does not know: ordered after the built-ins
 GRID = "test/gridworld/partial-v0"
+CARD = "offbench/gridworld/narrow-v1"  # a grid world's card: its command box and map
 # Final normalized score per seed (make_run's reference scores: normalized = return / 2).
 FINALS = {
     "test/beta/random-v0": {"dql": [10, 20, 30], "cql": [40, 50, 60], "diql": [5, 6, 7]},
@@ -66,7 +68,7 @@ def board(tmp_path_factory) -> Path:
                 make_run(runs, algo, seed, [0.0, 2.0 * final], dataset_id=did)
     build_leaderboards(runs, out, curves=False, reps=REPS, lookup=False)
     (out / f"{slug(GRID)}-qerror.json").write_text(json.dumps(qerror_doc()))
-    build_site(runs, out, reps=REPS, cards=[], lookup=False)
+    build_site(runs, out, reps=REPS, cards=[CARD], lookup=False)
     return out
 
 
@@ -302,7 +304,7 @@ OVERFLOW = """() => {
 def test_nothing_overflows_the_viewport(board, open_page, width):
     site = board / "site"
     pages = ["index.html", f"datasets/{slug('test/alpha/expert-v0')}.html",
-             f"datasets/{slug(GRID)}.html"]
+             f"datasets/{slug(GRID)}.html", f"cards/{slug(CARD)}.html"]
     for name in pages:
         page = open_page((site / name).as_uri(), width)
         got = page.evaluate(OVERFLOW)
