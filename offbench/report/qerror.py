@@ -420,7 +420,8 @@ def _r(x: float | None) -> float | None:
     return None if x is None else round(float(x), 4)
 
 
-def _cell(m: dict[str, Any]) -> str:
+def cell_text(m: dict[str, Any]) -> str:
+    """One metric as the tables print it: mean ± std over seeds, or n/a."""
     if m["mean"] is None:
         return "n/a"
     return f"{m['mean']:.2f} ± {m['std']:.2f}" if m["std"] is not None else f"{m['mean']:.2f}"
@@ -432,7 +433,7 @@ def _error_table(doc: dict[str, Any], keys: tuple[str, ...]) -> list[str]:
     for row in doc["rows"]:
         updates = ", ".join(map(str, row["num_updates"]))
         lines.append(f"| {row['algo']} | {len(row['seeds'])} | {updates} | "
-                     + " | ".join(_cell(row[k]) for k in keys) + " |")
+                     + " | ".join(cell_text(row[k]) for k in keys) + " |")
     return lines + [""]
 
 
@@ -443,7 +444,7 @@ def _paper_table(doc: dict[str, Any]) -> list[str]:
     for algo in dict.fromkeys([*doc["paper_table1"], *ours]):
         paper, row = doc["paper_table1"].get(algo), ours.get(algo)
         cells = [f"{paper['total']:.1f}", f"{paper['over']:.2f}"] if paper else ["-", "-"]
-        cells += [_cell(row["total"]), _cell(row["over"])] if row else ["-", "-"]
+        cells += [cell_text(row["total"]), cell_text(row["over"])] if row else ["-", "-"]
         lines.append(f"| {algo} | " + " | ".join(cells) + " |")
     return lines + ["", doc["comparability"], ""]
 

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from offbench.report.leaderboard import QERROR_SUFFIX, slug
+from offbench.report.qerror import BC_METRICS, KIND, LABELS, METRICS, cell_text
 from offbench.report.site.html import esc, table
 
 
@@ -19,22 +20,16 @@ def read_qerror(out: Path, dataset_id: str) -> dict[str, Any] | None:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    # Deferred, here and below: report.qerror imports the agents and the trainer, which
-    # only a grid world's page needs.
-    from offbench.report.qerror import KIND
-
     ok = isinstance(doc, dict) and doc.get("kind") == KIND and isinstance(doc.get("rows"), list)
     return doc if ok else None
 
 
 def _error_rows(doc: dict[str, Any], keys: tuple[str, ...]) -> list[str]:
-    from offbench.report.qerror import _cell  # the Markdown's cell text
-
     rows = []
     for row in doc["rows"]:
         cells = [esc(row["algo"]), str(len(row["seeds"])),
                  esc(", ".join(map(str, row["num_updates"])))]
-        cells += [esc(_cell(row[k])) for k in keys]
+        cells += [esc(cell_text(row[k])) for k in keys]
         rows.append(f'<tr data-algo="{esc(row["algo"])}">'
                     + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
     return rows
@@ -54,8 +49,6 @@ def render(doc: dict[str, Any] | None, dataset_id: str) -> str:
     in one line rather than stopping the whole site."""
     if doc is None:
         return ""
-    from offbench.report.qerror import BC_METRICS, LABELS, METRICS
-
     stem = esc(f"{slug(dataset_id)}{QERROR_SUFFIX}")
     try:
         heads = [("algorithm", "text"), ("seeds", "num"), ("updates", "num")]
