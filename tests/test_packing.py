@@ -77,11 +77,10 @@ def test_build_over_archives_is_byte_identical_to_build_over_folders(tmp_path):
     plain, packed = _board_and_site(tmp_path / "folders"), _board_and_site(tmp_path / "packed")
     assert plain == packed
     assert {f"{slug(DS)}.md", f"{slug(DS)}.png", "README.md"} <= set(plain)
-    # one configs page per dataset, built from the parsed configs, linked per seed
+    # the runs' configs on their dataset's page, built from the parsed configs, linked per seed
     page = plain[f"site/datasets/{slug(DS)}.html"].decode()
-    assert f'href="../configs/{slug(DS)}.html#dql-seed3"' in page
-    configs = plain[f"site/configs/{slug(DS)}.html"].decode()
-    assert 'id="dql-seed3"' in configs and "&quot;gamma&quot;: 0.99" in configs
+    assert 'href="#dql-seed3"' in page
+    assert 'id="dql-seed3"' in page and "&quot;gamma&quot;: 0.99" in page
     assert not any(name.startswith("site/runs/") for name in plain)
     # compare reads the archives as it reads the folders (the same numbers, paths, exclusions)
     both = [compare(tmp_path / k / "runs", ["dql", "diql"], expected_sha=EXPECTED_SHA,

@@ -61,7 +61,6 @@ def test_rebuild_is_byte_identical_and_the_site_is_self_contained(site, tmp_path
     pages = {k: v.decode() for k, v in first.items() if k.endswith(".html")}
     assert set(pages) == {"index.html", f"datasets/{slug(DS)}.html",
                           f"datasets/{slug(DS2)}.html",
-                          f"configs/{slug(DS)}.html", f"configs/{slug(DS2)}.html",
                           *(f"cards/{slug(c)}.html" for c in CARDS)}
     for name, text in pages.items():
         targets = re.findall(r'(?:src|href)="([^"]*)"', text)
@@ -69,16 +68,17 @@ def test_rebuild_is_byte_identical_and_the_site_is_self_contained(site, tmp_path
         for target in targets:  # relative, or the empty icon: nothing leaves the site
             assert target == "data:," or not re.match(r"^([a-z]+:|/)", target), (name, target)
         assert text.count("plotly.min.js") <= 1 and "cdn" not in text.lower()
-    # each run's config, as parsed, on its dataset's configs page, where the table links it
+    # each run's config, as parsed, at the end of its dataset's page, where the table links it
     config = json.loads((site.parent.parent / "runs" / slug(DS) / "dql" / "seed3" /
                          "config.json").read_text())
-    section = pages[f"configs/{slug(DS)}.html"].split('id="dql-seed3"', 1)[1]
+    dataset_page = pages[f"datasets/{slug(DS)}.html"]
+    section = dataset_page.split('id="dql-seed3"', 1)[1]
     shown = html.unescape(section.split("<pre>", 1)[1].split("</pre>", 1)[0])
     assert json.loads(shown) == config
-    assert f'href="../configs/{slug(DS)}.html#dql-seed3"' in pages[f"datasets/{slug(DS)}.html"]
-    for name, text in pages.items():  # every config link lands on a section of its page
-        for target, anchor in re.findall(r'href="\.\./(configs/[^"#]+)#([^"]+)"', text):
-            assert f'id="{anchor}"' in pages[target], (name, target, anchor)
+    assert 'href="#dql-seed3"' in dataset_page
+    for name, text in pages.items():  # every in-page link lands on an element of its page
+        for anchor in re.findall(r'href="#([^"]+)"', text):
+            assert f'id="{anchor}"' in text, (name, anchor)
     assert f"cards/{slug(CARDS[1])}-coverage.png" in first
 
 
@@ -304,7 +304,7 @@ def test_every_page_loads_cleanly_and_every_link_resolves(served, watched):
                 checked += 1
     assert watched.errors == [] and watched.outside == []
     pages = [u for u in seen if u.endswith(".html")]
-    assert len(pages) == 7 and checked >= 4  # 7 pages (2 of run configs); assets, the map
+    assert len(pages) == 5 and checked >= 4  # 5 pages; assets, the map
 
 
 def _column(page, table: str, col: int) -> list[str]:

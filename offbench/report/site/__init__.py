@@ -6,9 +6,8 @@ rooted anywhere at or above ``site/``)::
 
     site/index.html                      cross-dataset summary, aggregate, dataset list
     site/datasets/<stem>.html            one dataset's table, Q error (grid worlds), curves,
-                                         P(A beats B)
+                                         P(A beats B), every included run's config
     site/cards/<stem>.html  (+ -coverage.png for grid worlds)   dataset cards
-    site/configs/<stem>.html             every included run's config, one section per run
     site/assets/plotly.min.js  site.js  site.css                the only scripts
 
 Self-contained: no CDN and no network; plotly's offline bundle is copied once, from the
@@ -50,13 +49,10 @@ def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict
     for doc in docs:
         did = doc["dataset"]["dataset_id"]
         card = cards.page_name(did) if did in entries else None
-        body, configs = dataset_page.render(doc, index, card, window, reps, seed,
-                                            qerror_section.read_qerror(out, did))
+        body = dataset_page.render(doc, index, card, window, reps, seed,
+                                   qerror_section.read_qerror(out, did))
         files[dataset_page.page_name(did)] = page(f"Leaderboard: {did}", body, "../",
                                                   plots=True)
-        if configs is not None:
-            files[dataset_page.configs_page_name(did)] = page(f"Run configs: {did}", configs,
-                                                              "../")
     for did in sorted(entries):
         body, extra = cards.build_card(did, entries[did],
                                        dataset_page.page_name(did) if did in boards else None,

@@ -19,7 +19,6 @@ from offbench.report.site import qerror_section
 from offbench.report.site.html import cell, dl, esc, figure, layout_of, rounded, table
 from offbench.runs import CONFIG
 
-CONFIGS = "configs"  # configs/<stem>.html: every included run's config, one page per dataset
 # (evaluation key, axis label, figure id)
 CURVE_PANELS = (("mean_return", "evaluation return", "curve-return"),
                 ("normalized", "normalized score", "curve-normalized"))
@@ -29,40 +28,31 @@ def page_name(dataset_id: str) -> str:
     return f"datasets/{dataset_folder(dataset_id)}.html"
 
 
-def configs_page_name(dataset_id: str) -> str:
-    return f"{CONFIGS}/{dataset_folder(dataset_id)}.html"
-
-
 def _anchor(run: Run) -> str:
-    """The id of a run's section on its dataset's configs page: its folder's name."""
+    """The id of a run's config on its dataset's page: its folder's name."""
     return f"{run.path.parent.name}-{run.path.name}"
 
 
-def config_links(index: RunIndex | None, did: str, algo: str) -> list[tuple[int, str]]:
-    """(seed, site-relative link to its config's section) for each run in the row."""
-    if index is None:
-        return []
-    return [(r.seed, f"{configs_page_name(did)}#{_anchor(r)}") for r in index.select(did, algo)]
-
-
 def _config_links(index: RunIndex | None, doc: dict[str, Any], row: dict[str, Any]) -> str:
-    found = config_links(index, doc["dataset"]["dataset_id"], row["algo"])
-    if not found:  # the runs are not in the scanned folder: the Markdown's path, as text
+    """Links to the row's runs' configs further down the page."""
+    runs = index.select(doc["dataset"]["dataset_id"], row["algo"]) if index else []
+    if not runs:  # the runs are not in the scanned folder: the Markdown's path, as text
         return esc(f"{row['configs']}/")
-    return " ".join(f'<a href="../{esc(path)}">seed {seed}</a>' for seed, path in found)
+    return " ".join(f'<a href="#{esc(_anchor(r))}">seed {r.seed}</a>' for r in runs)
 
 
-def configs_page(index: RunIndex, did: str, algos: list[str]) -> str:
-    """The body of a dataset's configs page: each included run's config as parsed,
-    printed again (never the file's bytes: nothing but the run's own data is published)."""
-    parts = [f'<p>Each run\'s <code>{CONFIG}</code> (agent config, run protocol, '
-             'dataset id and sha256, versions), for the runs in the table.</p>\n']
+def configs_section(index: RunIndex, did: str, algos: list[str]) -> str:
+    """Each included run's config as parsed, printed again (never the file's bytes:
+    nothing but the run's own data is published), folded one per run."""
+    parts = [f'<h2 id="configs">Run configs</h2>\n<p>Each run\'s <code>{CONFIG}</code> '
+             "(agent config, run protocol, dataset id and sha256, versions), for the runs "
+             "in the table.</p>\n"]
     for algo in algos:
         for r in index.select(did, algo):
             text = json.dumps(r.config, indent=2, sort_keys=True, ensure_ascii=False)
-            parts.append(f'<h2 id="{esc(_anchor(r))}">{esc(algo)} seed {r.seed}</h2>\n'
-                         f"<p><code>{esc(index.relpath(r.path))}</code></p>\n"
-                         f"<pre>{esc(text)}</pre>\n")
+            parts.append(f'<details id="{esc(_anchor(r))}"><summary>{esc(algo)} seed '
+                         f"{r.seed} <code>{esc(index.relpath(r.path))}</code></summary>\n"
+                         f"<pre>{esc(text)}</pre></details>\n")
     return "".join(parts)
 
 
@@ -228,9 +218,9 @@ def _pair_cell(found: dict, a: str, b: str) -> str:
 
 def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window: int,
            reps: int, seed: int, qerror: dict[str, Any] | None = None
-           ) -> tuple[str, str | None]:
-    """The page's body, and the body of its configs page (None: no runs to link);
-    ``qerror``: the grid world's Q-error document, shown after the table."""
+           ) -> str:
+    """The page's body (its runs' configs at the end); ``qerror``: the grid world's
+    Q-error document, shown after the table."""
     did = doc["dataset"]["dataset_id"]
     unit = "normalized score" if doc["score"] == "normalized" else "return (no reference scores)"
     has_runs = index is not None and bool(index.algos(did))
@@ -256,10 +246,9 @@ def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window
         body.append("<p>The runs behind this table are not in the runs folder the site was "
                     "built from: no curves.</p>\n")
     body.append(_excluded(doc["excluded"]))
-    configs = None
     if index is not None and any(index.select(did, row["algo"]) for row in doc["rows"]):
-        configs = configs_page(index, did, [row["algo"] for row in doc["rows"]])
-    return "".join(body), configs
+        body.append(configs_section(index, did, [row["algo"] for row in doc["rows"]]))
+    return "".join(body)
 
 
 def _excluded(excluded: list[dict[str, Any]]) -> str:

@@ -147,14 +147,7 @@ def all_rows_section(docs: list[dict[str, Any]]) -> str:
 
 def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps: int,
            seed: int) -> str:
-    links = " ".join(f'<a href="#{k}">{esc(label)}</a>' for k, label in SECTIONS)
-    return "".join([
-        "<p>Built by <code>offbench leaderboard build</code> from the recorded runs; the "
-        "same numbers as the Markdown tables beside it.</p>\n",
-        f'<p class="note">{esc(STATS_NOTE.format(reps=reps, seed=seed))}</p>\n',
-        "".join(f'<p class="submission">Submission: {esc(x)}</p>\n'
-                for x in sorted({d["label"] for d in docs if d.get("label")})),
-        f'<nav class="sections" aria-label="sections">{links}</nav>\n',
+    sections = "".join([
         front.matrix_section(docs),
         aggregate_section(docs, reps, seed),
         levels_section(docs, reps, seed),
@@ -162,4 +155,16 @@ def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps:
         front.improvement_section(docs, reps, seed),
         all_rows_section(docs),
         cards_section(entries, {d["dataset"]["dataset_id"] for d in docs}),
+    ])
+    # a board without (say) reference scores has no per-level table: no link to it
+    links = " ".join(f'<a href="#{k}">{esc(label)}</a>' for k, label in SECTIONS
+                     if f'id="{k}"' in sections)
+    return "".join([
+        "<p>Built by <code>offbench leaderboard build</code> from the recorded runs; the "
+        "same numbers as the Markdown tables beside it.</p>\n",
+        f'<p class="note">{esc(STATS_NOTE.format(reps=reps, seed=seed))}</p>\n',
+        "".join(f'<p class="submission">Submission: {esc(x)}</p>\n'
+                for x in sorted({d["label"] for d in docs if d.get("label")})),
+        f'<nav class="sections" aria-label="sections">{links}</nav>\n',
+        sections,
     ])
