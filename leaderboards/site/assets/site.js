@@ -3,9 +3,22 @@
   function drawFigures() {
     document.querySelectorAll("div.plot[data-figure]").forEach(function (div) {
       var spec = JSON.parse(document.getElementById(div.dataset.figure).textContent);
+      if (div.clientWidth < 600) { narrow(spec); }
       Plotly.newPlot(div, spec.data, spec.layout,
                      {displaylogo: false, responsive: true, showSendToCloud: false});
     });
+  }
+  // A phone's width: the legend goes under the plot (beside it, it takes half the
+  // width) and the title shrinks, so neither is clipped at 400 px.
+  function narrow(spec) {
+    var layout = spec.layout;
+    var entries = spec.data.filter(function (t) { return t.showlegend !== false; }).length;
+    var rows = entries > 1 ? Math.ceil(entries / 2) : 0;
+    layout.legend = Object.assign({}, layout.legend || {},
+                                  {orientation: "h", x: 0, xanchor: "left", y: 0,
+                                   yref: "container", yanchor: "bottom", title: {text: ""}});
+    layout.title = Object.assign({}, layout.title || {}, {font: {size: 11}});
+    layout.margin = {l: 10, r: 10, t: 56, b: 10 + 24 * rows};
   }
   function key(row, col, numeric) {
     var td = row.children[col];
