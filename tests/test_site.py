@@ -5,6 +5,7 @@ on 127.0.0.1."""
 
 from __future__ import annotations
 
+import base64
 import html
 import json
 import os
@@ -66,8 +67,10 @@ def test_rebuild_is_byte_identical_and_the_site_is_self_contained(site, tmp_path
         targets = re.findall(r'(?:src|href)="([^"]*)"', text)
         assert targets, name
         for target in targets:  # relative, or the empty icon: nothing leaves the site
-            assert target == "data:," or not re.match(r"^([a-z]+:|/)", target), (name, target)
-        assert text.count("plotly.min.js") <= 1 and "cdn" not in text.lower()
+            assert (target == "data:," or target.startswith("data:image/png;base64,")
+                    or not re.match(r"^([a-z]+:|/)", target)), (name, target)
+        plain = re.sub(r"data:image/png;base64,[^\"]+", "", text)
+        assert plain.count("plotly.min.js") <= 1 and "cdn" not in plain.lower()
     # each run's config, as parsed, at the end of its dataset's page, where the table links it
     config = json.loads((site.parent.parent / "runs" / slug(DS) / "dql" / "seed3" /
                          "config.json").read_text())
@@ -79,7 +82,7 @@ def test_rebuild_is_byte_identical_and_the_site_is_self_contained(site, tmp_path
     for name, text in pages.items():  # every in-page link lands on an element of its page
         for anchor in re.findall(r'href="#([^"]+)"', text):
             assert f'id="{anchor}"' in text, (name, anchor)
-    assert f"cards/{slug(CARDS[1])}-coverage.png" in first
+    assert not [k for k in first if k.endswith(".png")]  # maps are inline
 
 
 def _row_cells(text: str, table_id: str) -> list[list[str]]:
@@ -182,15 +185,16 @@ def test_cards_say_what_the_catalog_says_and_where_the_data_is_missing(site):
     histogram = json.loads(re.search(r'id="returns-data">(.*?)</script>', page).group(1))
     assert sum(histogram["data"][0]["y"]) == entry["total_episodes"]  # every episode
     grid = (site / "cards" / f"{slug(CARDS[1])}.html").read_text()
-    assert f'src="{slug(CARDS[1])}-coverage.png"' in grid
+    inline = re.search(r'<img class="map" src="data:image/png;base64,([^"]+)"', grid).group(1)
+    assert base64.b64decode(inline).startswith(b"\x89PNG")
     # bytes that are not the catalog's (or no bytes at all), and nothing installed
     moved = {**entry, "files": {"data.h5": {**info, "path": "nowhere/data.h5"}}}
     wrong = {**entry, "files": {"data.h5": {**info, "sha256": "0" * 64}}}
     for bad in (moved, wrong):
         assert cards.load_data(CARDS[0], bad) == (None, "not on this machine")
-        body, files = cards.build_card(CARDS[0], bad, None, site.parent)
+        body = cards.build_card(CARDS[0], bad, None, site.parent)
         assert "not on this machine: no histogram" in body and 'id="returns"' not in body
-        assert files == {}
+        assert "<img" not in body
 
 
 def test_serve_prints_its_url_and_serves_the_site(site):
@@ -304,7 +308,7 @@ def test_every_page_loads_cleanly_and_every_link_resolves(served, watched):
                 checked += 1
     assert watched.errors == [] and watched.outside == []
     pages = [u for u in seen if u.endswith(".html")]
-    assert len(pages) == 5 and checked >= 4  # 5 pages; assets, the map
+    assert len(pages) == 5 and checked >= 3  # 5 pages; the assets (the map is inline)
 
 
 def _column(page, table: str, col: int) -> list[str]:

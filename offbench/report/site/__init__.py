@@ -7,7 +7,7 @@ rooted anywhere at or above ``site/``)::
     site/index.html                      cross-dataset summary, aggregate, dataset list
     site/datasets/<stem>.html            one dataset's table, Q error (grid worlds), curves,
                                          P(A beats B), every included run's config
-    site/cards/<stem>.html  (+ -coverage.png for grid worlds)   dataset cards
+    site/cards/<stem>.html               dataset cards (a grid world's coverage map inline)
     site/assets/plotly.min.js  site.js  site.css                the only scripts
 
 Self-contained: no CDN and no network; plotly's offline bundle is copied once, from the
@@ -54,11 +54,9 @@ def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict
         files[dataset_page.page_name(did)] = page(f"Leaderboard: {did}", body, "../",
                                                   plots=True)
     for did in sorted(entries):
-        body, extra = cards.build_card(did, entries[did],
-                                       dataset_page.page_name(did) if did in boards else None,
-                                       out)
+        body = cards.build_card(did, entries[did],
+                                dataset_page.page_name(did) if did in boards else None, out)
         files[cards.page_name(did)] = page(f"Dataset: {did}", body, "../", plots=True)
-        files.update(extra)
     return files
 
 

@@ -11,6 +11,7 @@ here is said, never guessed: the card then has no histogram.
 
 from __future__ import annotations
 
+import base64
 import json
 from pathlib import Path
 from typing import Any
@@ -28,10 +29,6 @@ GAMMA = 0.99  # the coverage map does not depend on it; the exact references nee
 
 def page_name(dataset_id: str) -> str:
     return f"cards/{dataset_folder(dataset_id)}.html"
-
-
-def map_name(dataset_id: str) -> str:
-    return f"cards/{dataset_folder(dataset_id)}-coverage.png"
 
 
 def load_data(dataset_id: str, entry: dict[str, Any]):
@@ -147,9 +144,9 @@ def facts(did: str, entry: dict[str, Any], manifest: dict[str, Any] | None) -> l
 
 
 def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables: Path
-               ) -> tuple[str, dict[str, bytes]]:
-    """(page body, extra files by site path) of one card; a coverage map ``offbench
-    qerror`` left in the leaderboard folder ``tables`` is copied, not drawn again."""
+               ) -> str:
+    """The page body of one card; a coverage map ``offbench qerror`` left in the
+    leaderboard folder ``tables`` is used, not drawn again (inline, so a card is one file)."""
     from offbench.data import catalog
 
     mpath = catalog.bundled_mirror() / str(entry.get("manifest", {}).get("path", ""))
@@ -162,7 +159,7 @@ def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables:
         items.insert(0, ("leaderboard", f'<a href="../{esc(leaderboard)}">results on '
                                         f"{esc(did)}</a>"))
     dataset, where = load_data(did, entry)
-    body, files = [dl(items), "<h2>Episode returns</h2>\n"], {}
+    body = [dl(items), "<h2>Episode returns</h2>\n"]
     if dataset is None:
         body.append(f"<p>The data is {esc(where)}: no histogram. "
                     f"<code>offbench download {esc(did)}</code> installs it.</p>\n")
@@ -172,8 +169,7 @@ def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables:
                     "checked); the last one may be cut by the collection budget.</p>\n")
         if "coverage" in entry:
             drawn = tables / f"{dataset_folder(did)}{COVERAGE_SUFFIX}"
-            files[map_name(did)] = (drawn.read_bytes() if drawn.is_file()
-                                    else coverage_png(dataset))
-            body.append(f'<h2>Coverage</h2>\n<img class="map" src="{esc(Path(map_name(did)).name)}"'
-                        f' alt="coverage map of {esc(did)}">\n')
-    return "".join(body), files
+            png = drawn.read_bytes() if drawn.is_file() else coverage_png(dataset)
+            body.append(f'<h2>Coverage</h2>\n<img class="map" src="data:image/png;base64,'
+                        f'{base64.b64encode(png).decode()}" alt="coverage map of {esc(did)}">\n')
+    return "".join(body)
