@@ -27,7 +27,6 @@ ARGS = ["--headless", "--no-sandbox", "--disable-background-networking",
 # name: (page, viewport width, height of the picture: the page's top part)
 SHOTS = {"front-400.png": ("index.html", 400, 1800),
          "front-1400.png": ("index.html", 1400, 1100),
-         "site-index.png": ("index.html", 1200, 900),
          "site-dataset.png": ("datasets/offbench__gridworld__partial-v1.html", 1200, 900)}
 
 
