@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "offbench"
 RANK = {"errors": 0, "fs": 0, "_version": 0, "data": 1, "collect": 2, "agents": 2,
-        "envs": 2, "train": 3, "sweep": 3.5, "report": 4, "": 5, "api": 5, "cli": 6}
+        "envs": 2, "train": 3, "sweep": 3.5, "ope": 3.7, "report": 4, "": 5, "api": 5, "cli": 6}
 MAX_FUNCTION_LINES = 80
 
 
