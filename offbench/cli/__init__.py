@@ -40,6 +40,9 @@ _COMMANDS = {
     "qerror": _Lazy(("offbench.cli.report",), "Grid world: Q error against exact Q* and Q_bc "
                     "per algorithm, in- and out-of-dataset (the paper's Table 1, beside its "
                     "own numbers), with coverage and policy maps."),
+    "ope": _Lazy(("offbench.cli.ope",), "Offline policy evaluation: estimate trained "
+                 "policies' values from the data alone (FQE, the agent's own initial-state "
+                 "Q, TD error, action agreement), with exact errors on grid worlds."),
     "sweep": _Lazy(("offbench.cli.sweep",), "Train every cell (algorithm x dataset x seed "
                    "group x grid point) a protocol file names, into its runs folder, then "
                    "build its leaderboard and Q-error tables and the website, as "
