@@ -51,7 +51,10 @@ class Estimator(Protocol):
     higher_is_better: bool
 
     def estimate(self, policy: Any, dataset: Any, heldout: np.ndarray | None = None
-                 ) -> EstimateResult: ...
+                 ) -> EstimateResult:
+        """A value estimator (``estimates_value``) also takes ``initial=``: the observations
+        to value the policy from, instead of the dataset's episode starts."""
+        ...
 
 
 def flat_obs(obs: np.ndarray) -> np.ndarray:
@@ -79,8 +82,12 @@ def policy_q(policy: Any, obs: np.ndarray, chunk: int = 65_536) -> np.ndarray:
     return np.concatenate(parts).astype(np.float64).reshape(len(obs), -1)
 
 
-def initial_observations(dataset: Any) -> np.ndarray:
-    """The first observation of every episode: the start-state distribution the data shows."""
+def initial_observations(dataset: Any, initial: np.ndarray | None = None) -> np.ndarray:
+    """``initial``, else the first observation of every episode: the start-state
+    distribution the data shows (when its episodes are trajectories from the env's reset;
+    a grid world's one-step samples are not, so its start state is passed instead)."""
+    if initial is not None:
+        return np.asarray(initial)
     return np.asarray(dataset.observations)[np.asarray(dataset.episode_starts)]
 
 

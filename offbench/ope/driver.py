@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from offbench.agents import spec
 from offbench.data.split import validation_split
 from offbench.errors import InvalidInputError
@@ -120,16 +122,21 @@ def estimate_run(run: RunRef, agent: Any, dataset, estimators: list[Estimator],
                  grid=None) -> dict[str, Any]:
     """Every estimator's result on one run, with exact V^pi and errors on a grid world."""
     split = validation_split(dataset, SPLIT_FRACTION) if dataset.sha256 else None
+    heldout = None if split is None else split.heldout
+    # The grid worlds' data are one-step samples from every state, not episodes from S:
+    # value the policy from S, where its online score starts.
+    initial = None if grid is None else grid.state_to_obs(np.array([grid.start_state]))
     results: dict[str, Any] = {}
     exact: dict[str, Any] = {}
     for est in estimators:
         start = time.perf_counter()
-        res = est.estimate(agent, dataset, heldout=None if split is None else split.heldout)
+        res = (est.estimate(agent, dataset, heldout=heldout, initial=initial)
+               if est.estimates_value else est.estimate(agent, dataset, heldout=heldout))
         entry = {**res.to_json(), "seconds": round(time.perf_counter() - start, 3)}
         if grid is not None and est.estimates_value:
             gamma = float(res.details.get("gamma") or res.details.get("config", {}).get(
                 "gamma") or agent_gamma(agent))
-            truth = exact.setdefault(gamma, exact_value(grid, agent, dataset, gamma))
+            truth = exact.setdefault(gamma, exact_value(grid, agent, dataset, gamma, initial))
             entry["exact_value"] = truth["value"]
             entry["exact_error"] = res.value - truth["value"]
             true_norm = normalized(dataset, truth["value"])
@@ -141,6 +148,8 @@ def estimate_run(run: RunRef, agent: Any, dataset, estimators: list[Estimator],
             "online": online_score(run), "estimates": results,
             "exact": {str(g): {"value": t["value"], "start_value": t["start_value"]}
                       for g, t in exact.items()} or None,
+            "initial_states": "the env's start state" if grid is not None
+            else "the dataset's episode starts",
             "split": None if split is None else {
                 "fraction": SPLIT_FRACTION, "seed": 0,
                 "heldout_episodes": int(len(split.heldout_episodes)),

@@ -44,15 +44,17 @@ def grid_env_of(dataset: Any) -> GridWorldEnv | None:
     return env if isinstance(env, GridWorldEnv) else None
 
 
-def exact_value(env: GridWorldEnv, policy: Any, dataset: Any, gamma: float) -> dict[str, Any]:
-    """The policy's exact V^pi at ``gamma``, averaged over the dataset's initial states
-    (what FQE and the initial-state Q estimate), and at the env's start state."""
+def exact_value(env: GridWorldEnv, policy: Any, dataset: Any, gamma: float,
+                initial: np.ndarray | None = None) -> dict[str, Any]:
+    """The policy's exact V^pi at ``gamma``, averaged over the initial states the
+    estimators value it from (``initial``, else the dataset's episode starts), and at the
+    env's start state."""
     next_state, reward, terminal = env.transition_table()
     actions = np.zeros(env.num_cells, dtype=np.int64)
     states = env.decision_states()
     actions[states] = policy_actions(policy, env.state_to_obs(states))
     v = policy_evaluation(next_state, reward, terminal, actions, gamma)
-    starts = np.atleast_1d(env.obs_to_state(initial_observations(dataset).reshape(
-        dataset.num_episodes, -1)))
+    obs = initial_observations(dataset, initial)
+    starts = np.atleast_1d(env.obs_to_state(obs.reshape(len(obs), -1)))
     return {"value": float(v[starts].mean()), "start_value": float(v[env.start_state]),
             "gamma": gamma, "v": v}

@@ -119,12 +119,12 @@ class FQE:
     def __init__(self, config: FQEConfig | None = None) -> None:
         self.config = config or FQEConfig()
 
-    def estimate(self, policy: Any, dataset: Any, heldout: np.ndarray | None = None
-                 ) -> EstimateResult:
+    def estimate(self, policy: Any, dataset: Any, heldout: np.ndarray | None = None,
+                 initial: np.ndarray | None = None) -> EstimateResult:
         """Fitted on the whole dataset (FQE needs every transition it can get; ``heldout``
         is for the scores that judge a learned Q, not for this one)."""
         q, fit = fit_fqe(policy, dataset, self.config)
-        obs = flat_obs(initial_observations(dataset))
+        obs = flat_obs(initial_observations(dataset, initial))
         with torch.no_grad():
             q0 = q(torch.as_tensor(obs, device=self.config.device)).cpu().numpy()
         value = float(q0[np.arange(len(obs)), policy_actions(policy, obs)].mean())

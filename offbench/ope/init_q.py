@@ -25,9 +25,9 @@ class InitialQ:
     estimates_value = True
     higher_is_better = True
 
-    def estimate(self, policy: Any, dataset: Any, heldout: np.ndarray | None = None
-                 ) -> EstimateResult:
-        obs = initial_observations(dataset)
+    def estimate(self, policy: Any, dataset: Any, heldout: np.ndarray | None = None,
+                 initial: np.ndarray | None = None) -> EstimateResult:
+        obs = initial_observations(dataset, initial)
         q = policy_q(policy, obs)
         value = float(q[np.arange(len(obs)), policy_actions(policy, obs)].mean())
         return EstimateResult(self.name, value, normalized=normalized(dataset, value),
