@@ -172,3 +172,31 @@ class Constant:
         from offbench.ope import EstimateResult
 
         return EstimateResult(self.name, 7.0)
+
+
+def test_dope_metrics_by_hand():
+    from offbench.ope.metrics import dope_metrics, ranks, spearman
+
+    # estimates rank the policies 1, 2, 3; online 1, 3, 2: d = (0, -1, 1), rho = 1 - 6*2/24
+    m = dope_metrics([1.0, 2.0, 3.0], [10.0, 30.0, 20.0])
+    assert m["spearman"] == pytest.approx(0.5)
+    assert m["regret_at_1"] == 10.0  # picks the third (20) where the oracle gets 30
+    assert m["abs_error"] == pytest.approx((9 + 28 + 17) / 3)
+    # lower-is-better scores are negated: the lowest TD error (0.1) is picked
+    td = dope_metrics([0.3, 0.1, 0.2], [10.0, 30.0, 20.0], higher_is_better=False, value=False)
+    assert td["regret_at_1"] == 0.0 and td["spearman"] == pytest.approx(1.0)
+    assert td["abs_error"] is None
+    assert list(ranks(np.array([5.0, 1.0, 5.0]))) == [2.5, 1.0, 2.5]
+    assert spearman(np.ones(4), np.arange(4.0)) is None  # a constant estimator ranks nothing
+    assert dope_metrics([1.0, 2.0], [1.0, 2.0]) is None  # fewer than 3 policies
+
+
+def test_exact_value_from_the_start_state():
+    env = GridWorldEnv(gamma=GAMMA)
+    data = grid_dataset(env, [(s, 0) for s in env.decision_states()])
+    policy = TablePolicy(env, env.q_star().argmax(axis=1))
+    start = env.state_to_obs(np.array([env.start_state]))
+    truth = exact_value(env, policy, data, GAMMA, initial=start)
+    # the optimal 16-step path: sum of -gamma^t for t < 16
+    assert truth["value"] == pytest.approx(-(1 - GAMMA**16) / (1 - GAMMA))
+    assert truth["value"] == truth["start_value"]
