@@ -200,3 +200,9 @@ def test_exact_value_from_the_start_state():
     # the optimal 16-step path: sum of -gamma^t for t < 16
     assert truth["value"] == pytest.approx(-(1 - GAMMA**16) / (1 - GAMMA))
     assert truth["value"] == truth["start_value"]
+
+
+def test_an_installed_plugin_is_found_through_the_entry_point_group(monkeypatch):
+    monkeypatch.setattr(registry, "_plugins", lambda: {"const": "tests.test_ope:Constant"})
+    assert "const" in registry.estimator_names()
+    assert get_estimator("const").estimate(TinyAgent(), tiny_dataset()).value == 7.0
