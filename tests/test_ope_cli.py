@@ -58,6 +58,7 @@ def test_ope_refuses_bad_input_in_one_line(grid_runs, tmp_path):
     (grid_runs / GRID_DS.replace("/", "__") / "dql" / "seed1" / "checkpoint.pt").unlink()
     one_line_error(run(*base, "--out", str(tmp_path / "b")), "has no checkpoint.pt")
     one_line_error(run(*base, "--estimators", "fqq"), "Did you mean 'fqe'")
+    one_line_error(run(*base, "--fqe-updates", "0"), "--fqe-updates must be")
     one_line_error(run(*base, "--algos", "cql"), "no complete run of")
     # a run folder of another dataset
     write_grid_dataset("test/gridworld/other-v0", seed=1)

@@ -69,7 +69,10 @@ def ope_cmd(
     --algos dql,iql --seeds 0-2`
     """
     names = _split(estimators)
-    fqe = FQEConfig(updates=fqe_updates, seed=fqe_seed)
+    try:
+        fqe = FQEConfig(updates=fqe_updates, seed=fqe_seed)
+    except InvalidInputError as exc:  # its fields are --fqe-<name> here
+        raise InvalidInputError(f"--fqe-{exc}") from None
     ests = [get_estimator(n, config=fqe) if n == "fqe" else get_estimator(n)
             for n in names or estimator_names()[:4]]
     data = load_dataset(dataset)
