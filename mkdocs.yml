@@ -47,6 +47,7 @@ nav:
   - Datasets and format: datasets.md
   - Agents and writing a method: agents.md
   - A new method on the leaderboard: submit.md
+  - Offline policy evaluation: ope.md
   - Runs: runs.md
   - Sweeps and scaling: sweeps.md
   - Reports and the leaderboard site: reports.md
