@@ -1,10 +1,18 @@
 """Training and evaluation: the shared loop, the run protocol and seeds (run folders:
 :mod:`offbench.runs`).
 
-Torch-using modules load on first use, so the CLI's ``--help`` stays fast.
+The package imports eagerly, torch with it; the CLI's ``--help`` stays fast because the
+CLI's entry module loads a command's module only when that command runs.
 """
 
 from __future__ import annotations
+
+from offbench.errors import InvalidInputError
+from offbench.runs import MAX_SEEDS
+from offbench.train.ensure import ensure_runs, options_for
+from offbench.train.loop import train, train_stacked
+from offbench.train.protocol import RunProtocol, check_seed_count
+from offbench.train.seeds import run_seeds
 
 # The embedded default dataset of `offbench eval` (a small standard CartPole dataset
 # bundled with the repo); the one place that names it.
@@ -16,19 +24,12 @@ DEFAULT_RUNS = "runs"
 __all__ = ["DEFAULT_DATASET", "DEFAULT_RUNS", "RunProtocol", "ensure_runs", "options_for", "parse_seeds",
            "run_seeds", "train", "train_stacked"]
 
-_LAZY = {"train": "loop", "train_stacked": "loop", "run_seeds": "seeds",
-         "RunProtocol": "protocol", "ensure_runs": "ensure", "options_for": "ensure"}
-
 
 def parse_seeds(text: str) -> list[int]:
     """'0-4' -> [0, 1, 2, 3, 4]; '0,2,5' and '1-3,7' work too; order kept, duplicates dropped.
 
     More than ``MAX_SEEDS`` seeds is refused before a range is expanded.
     """
-    from offbench.errors import InvalidInputError
-    from offbench.runs import MAX_SEEDS
-    from offbench.train.protocol import check_seed_count
-
     ranges = []
     try:
         for part in text.split(","):
@@ -46,10 +47,3 @@ def parse_seeds(text: str) -> list[int]:
     check_seed_count(seeds)
     return seeds
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"offbench.train.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'offbench.train' has no attribute {name!r}")

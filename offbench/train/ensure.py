@@ -7,21 +7,20 @@ reads runs; this is where it asks for them.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
+from offbench.agents import config_class, config_options, get_algo
 from offbench.errors import InvalidInputError
 from offbench.runs import check_reusable, damage, missing_seeds, run_path
+from offbench.train.protocol import RunProtocol
+from offbench.train.seeds import run_seeds
 
 
 def options_for(algos: list[str], overrides: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Per algorithm, the ``--set`` options its config or the run protocol has (e.g.
     ``rnd_updates`` only for DIQL); an option none of them knows is an error."""
-    import dataclasses
-
-    from offbench.agents import config_class, config_options, get_algo
-    from offbench.train.protocol import RunProtocol
-
     protocol = {f.name for f in dataclasses.fields(RunProtocol)}
     names = {a: {o["name"] for o in config_options(config_class(get_algo(a)))} | protocol
              for a in algos}
@@ -46,8 +45,6 @@ def ensure_runs(algo: str, dataset, seeds: list[int], runs_dir: str | Path,
     with ``protocol`` a complete run of another protocol is one too (never silently
     reused), unless ``allow_mixed``.
     """
-    from offbench.train.seeds import run_seeds
-
     paths = {s: run_path(runs_dir, dataset.id, algo, s) for s in seeds}
     todo = missing_seeds(algo, dataset.id, seeds, runs_dir)
     for seed, p in paths.items():

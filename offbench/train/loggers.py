@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import io
 import json
 import socket
 import time
 from collections.abc import Iterable
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -67,8 +69,6 @@ def register_logger(name: str, cls: type) -> type:
 
 
 def _plugins() -> dict[str, Any]:
-    from importlib.metadata import entry_points
-
     return {ep.name: ep for ep in entry_points(group="offbench.loggers")}
 
 
@@ -117,8 +117,8 @@ class TensorBoardLogger:
 
     def __init__(self) -> None:
         try:
-            from tensorboard.compat.proto import event_pb2, summary_pb2  # noqa: F401
-            from tensorboard.summary.writer.record_writer import RecordWriter  # noqa: F401
+            from tensorboard.compat.proto import event_pb2, summary_pb2  # noqa: F401  # lazy: optional extra offbench[tensorboard]
+            from tensorboard.summary.writer.record_writer import RecordWriter  # noqa: F401  # lazy: optional extra offbench[tensorboard]
         except ImportError:
             raise OffbenchError(
                 "--logger tensorboard needs the tensorboard package: "
@@ -135,7 +135,7 @@ class TensorBoardLogger:
             self._open(folder, provenance, history)
 
     def _open(self, folder: Path, provenance: dict[str, Any], history: History) -> None:
-        from tensorboard.compat.proto import event_pb2
+        from tensorboard.compat.proto import event_pb2  # lazy: optional extra offbench[tensorboard]
 
         make_dirs(folder)
         old = [p for p in folder.iterdir() if "tfevents" in p.name]
@@ -169,9 +169,9 @@ class TensorBoardLogger:
     @staticmethod
     def _framed(event) -> bytes:
         """One TFRecord (length, CRCs, payload), as TensorBoard's own RecordWriter frames it."""
-        import io
-
-        from tensorboard.summary.writer.record_writer import RecordWriter
+        from tensorboard.summary.writer.record_writer import (  # lazy: optional extra offbench[tensorboard]
+            RecordWriter,
+        )
 
         buf = io.BytesIO()
         RecordWriter(buf).write(event.SerializeToString())
@@ -179,7 +179,10 @@ class TensorBoardLogger:
 
     @staticmethod
     def _scalars(step: int, values: dict[str, float]):
-        from tensorboard.compat.proto import event_pb2, summary_pb2
+        from tensorboard.compat.proto import (  # lazy: optional extra offbench[tensorboard]
+            event_pb2,
+            summary_pb2,
+        )
 
         summary = summary_pb2.Summary(value=[
             summary_pb2.Summary.Value(tag=tag, simple_value=float(v))
@@ -199,7 +202,7 @@ class TensorBoardLogger:
 
     @staticmethod
     def _text(tag: str, text: str):
-        from tensorboard.compat.proto import (
+        from tensorboard.compat.proto import (  # lazy: optional extra offbench[tensorboard]
             event_pb2,
             summary_pb2,
             tensor_pb2,

@@ -12,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import os
 
+import torch
+
 from offbench.errors import InvalidInputError
 
 PRECISIONS = ("fp32", "bf16")
@@ -33,8 +35,6 @@ def cpu_has_bf16() -> bool:
     """
     if os.environ.get("OFFBENCH_NO_BF16") == "1":
         return False
-    import torch
-
     cpu = getattr(torch, "cpu", None)
     checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     return any(bool(getattr(cpu, name, lambda: False)()) for name in checks)
@@ -53,7 +53,5 @@ def autocast(precision: str, device: str = "cpu"):
     """The context one training step runs in."""
     if precision == "fp32":
         return contextlib.nullcontext()
-    import torch
-
     kind = "cuda" if str(device).startswith("cuda") else "cpu"
     return torch.autocast(kind, dtype=torch.bfloat16)
