@@ -12,12 +12,14 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import signal
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import offbench.data
 from offbench.errors import BadProtocolError
 from offbench.runs import (
     CHECKPOINT,
@@ -35,6 +37,7 @@ from offbench.runs import (
     run_path,
     write_run_files,
 )
+from offbench.train import RunProtocol, run_seeds
 
 # A test hook (never set in use): "kill:<cell key>:<marker file>" makes the worker running
 # that cell SIGKILL itself at its first progress report, once (the marker remembers),
@@ -69,8 +72,6 @@ class Cell:
 
     @property
     def num_updates(self) -> int:
-        from offbench.train.protocol import RunProtocol
-
         return RunProtocol.split(self.settings)[0].num_updates
 
     def root(self, runs: str | Path) -> Path:
@@ -118,8 +119,6 @@ class Result:
 
 def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None) -> Result:
     """Train one cell in a private temp folder; return its run files (worker side)."""
-    from offbench.train.seeds import run_seeds
-
     cell, started, loaded = task.cell, time.perf_counter(), _LOAD_S[0]
     with tempfile.TemporaryDirectory(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-",
                                      dir=_scratch_root()) as scratch:
@@ -211,9 +210,7 @@ def cache_datasets() -> None:
     worker swaps in a caching loader there (in its own process only). A dataset is
     read-only once loaded, so cells can share it.
     """
-    import offbench.data as data
-
-    load = getattr(data.load_dataset, "__wrapped__", data.load_dataset)
+    load = getattr(offbench.data.load_dataset, "__wrapped__", offbench.data.load_dataset)
 
     def cached(dataset_id: str, download: bool = True, remote: str | None = None):
         _fault_on_load(dataset_id)
@@ -225,7 +222,7 @@ def cache_datasets() -> None:
         return _DATASETS[key]
 
     cached.__wrapped__ = load
-    data.load_dataset = cached
+    offbench.data.load_dataset = cached
 
 
 def _cache_key(dataset_id: str, remote: str | None = None) -> tuple:
@@ -265,8 +262,6 @@ def _faulty(cell: Cell, report):
             report(event)
         if key == cell.key and event.get(trigger) and not Path(marker).exists():
             Path(marker).write_text("killed once\n")
-            import signal
-
             os.kill(os.getpid(), signal.SIGKILL)
 
     return reporter
@@ -281,8 +276,6 @@ def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFile
     budget is refused, never silently mixed in. A run with a checkpoint resumes from it;
     one without starts again (its few log lines are replaced on write-back).
     """
-    from offbench.train.protocol import RunProtocol
-
     protocol = RunProtocol.split(cell.settings)[0]
     todo, ship = [], {}
     for seed in cell.seeds:
