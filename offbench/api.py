@@ -12,8 +12,8 @@ the run folders, and Python sets a package's attribute to its subpackage wheneve
 subpackage is first imported, so a function of the same name would be silently replaced
 by the module mid-session. ``fit`` is d3rlpy's name for the same call.
 
-Kept free of torch at import (``import offbench`` stays fast): every function imports
-what it needs when called.
+This module imports torch (through :mod:`offbench.runs`); ``offbench/__init__`` loads it
+on first use of one of these names, so ``import offbench`` stays fast.
 """
 
 from __future__ import annotations
@@ -23,9 +23,14 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from offbench import runs
+from offbench.data import load_dataset
+from offbench.envs.evaluate import env_id_of, env_kwargs_of, eval_seed, make_eval_env
+from offbench.envs.evaluate import evaluate as rollout
 from offbench.errors import InvalidInputError
-from offbench.train import DEFAULT_DATASET, DEFAULT_RUNS
+from offbench.train import DEFAULT_DATASET, DEFAULT_RUNS, parse_seeds, run_seeds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,8 +59,6 @@ class FitResult:
 
 
 def _seed_list(seeds: int | str | Iterable[int]) -> list[int]:
-    from offbench.train import parse_seeds
-
     if isinstance(seeds, str):
         return parse_seeds(seeds)
     items = [seeds] if isinstance(seeds, int) else list(seeds)
@@ -81,8 +84,6 @@ def fit(algo: str, dataset: Any = DEFAULT_DATASET, seeds: int | str | Iterable[i
     ``logger``: ``--logger``, e.g. ``"tensorboard"`` or a list; a registered name or a
     logger class (:mod:`offbench.train.loggers`), besides the always-written JSONL.
     """
-    from offbench.train import run_seeds
-
     dataset_id = getattr(dataset, "id", dataset)
     overrides = dict(options)
     for key, value in (("num_updates", steps), ("eval_every", eval_every),
@@ -116,8 +117,6 @@ def _normalized(mean: float, lo: float | None, hi: float | None) -> float | None
 def _where(agent_or_run_dir: Any, dataset: Any) -> tuple[Any, tuple, tuple, int]:
     """(agent, (env id, env kwargs), (ref_min, ref_max), episodes): the dataset's env and
     references, else the run's; the run's episodes per evaluation (10 for an agent)."""
-    from offbench.envs.evaluate import env_id_of, env_kwargs_of
-
     agent, env, refs, episodes = agent_or_run_dir, None, (None, None), 10
     if isinstance(agent_or_run_dir, str | Path):
         record = runs.run_record(Path(agent_or_run_dir))
@@ -128,8 +127,6 @@ def _where(agent_or_run_dir: Any, dataset: Any) -> tuple[Any, tuple, tuple, int]
         episodes = int((record.get("protocol") or {}).get("eval_episodes", episodes))
     if dataset is not None:
         if isinstance(dataset, str):
-            from offbench.data import load_dataset
-
             dataset = load_dataset(dataset)
         env = (env_id_of(dataset), env_kwargs_of(dataset))
         refs = (dataset.ref_min_score, dataset.ref_max_score)
@@ -151,11 +148,6 @@ def evaluate(agent_or_run_dir: Any, episodes: int | None = None, dataset: Any = 
     run folder's final evaluation is reproduced. Returns ``returns``, ``mean_return``
     and ``normalized``, as a run's evaluations record them.
     """
-    import numpy as np
-
-    from offbench.envs.evaluate import eval_seed, make_eval_env
-    from offbench.envs.evaluate import evaluate as rollout
-
     agent, (env_id, env_kwargs), refs, own_episodes = _where(agent_or_run_dir, dataset)
     episodes = own_episodes if episodes is None else episodes
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:

@@ -21,7 +21,6 @@ ENTRY = "offbench.cli"  # the console script's module (checked against pyproject
 # run store touches). The scan skips them; each must still hold a function-level import of
 # offbench, so a converted module has to leave this set.
 NOT_YET_CONVERTED = {
-    "offbench.api", "offbench.cli.eval",
     "offbench.train.seeds",
     "offbench.report", "offbench.report.compare", "offbench.report.gridmaps",
     "offbench.report.leaderboard", "offbench.report.protocols", "offbench.report.qerror",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import statistics
 from pathlib import Path
 from typing import Annotated
@@ -10,10 +11,12 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
-from offbench.agents import ALGOS, config_options
+from offbench.agents import ALGOS, config_class, config_options, get_algo
 from offbench.agents.config import AgentConfig
 from offbench.cli import app
 from offbench.cli._common import console, err_console, fail, print_json
+from offbench.data.store import dataset_dir
+from offbench.errors import DamagedDataError, OffbenchError
 from offbench.runs import (
     CHECKPOINT,
     CONFIG,
@@ -22,9 +25,10 @@ from offbench.runs import (
     SUMMARY,
     is_complete,
     read_json,
+    resume_point,
     run_path,
 )
-from offbench.train import DEFAULT_DATASET, parse_seeds
+from offbench.train import DEFAULT_DATASET, parse_seeds, run_seeds
 from offbench.train.protocol import RunProtocol
 
 _DEFAULTS = RunProtocol()
@@ -63,8 +67,6 @@ def _mean_std(values: list[float]) -> str:
 
 
 def _list_options(algo: str) -> None:
-    from offbench.agents import config_class, get_algo
-
     table = Table(title=f"options of {algo} (--set key=value)")
     for col in ("option", "default", "help"):
         table.add_column(col)
@@ -147,8 +149,6 @@ def eval_cmd(
             overrides[key] = value
     seed_list = parse_seeds(seeds)
     stack = _on_off("--stack-seeds", stack_seeds)
-    from offbench.train import run_seeds
-
     try:
         summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
                               overwrite=overwrite, quiet=quiet or json_out, workers=workers,
@@ -170,11 +170,6 @@ def _given(**flags) -> list[str]:
 
 def _interrupted(algo: str, dataset: str, seeds: list[int], out: str, again: list[str]) -> None:
     """Ctrl-C: one line naming the resumable runs and the exact command that finishes them."""
-    import shlex
-
-    from offbench.errors import OffbenchError
-    from offbench.runs import resume_point  # torch: loaded only once interrupted
-
     where, points = run_path(out, dataset, algo, 0).parent, []
     for seed in seeds:
         run_dir = run_path(out, dataset, algo, seed)
@@ -232,9 +227,6 @@ def _table(algo: str, summaries: list[dict], finals: list[float], norms: list[fl
 
 def _guide(algo: str, summaries: list[dict], out: str) -> None:
     """What the numbers mean, where things are, and what to run next."""
-    from offbench.data.store import dataset_dir
-    from offbench.errors import DamagedDataError
-
     run_dir = Path(summaries[0]["run_dir"])
     try:
         ds = read_json(run_dir / CONFIG)["dataset"]
