@@ -17,16 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "offbench"
 ENTRY = "offbench.cli"  # the console script's module (checked against pyproject below)
 
-# Modules still to convert (a later round: train/, report/, and the files the move of the
-# run store touches). The scan skips them; each must still hold a function-level import of
-# offbench, so a converted module has to leave this set.
-NOT_YET_CONVERTED = {
-    "offbench.train.seeds",
-    "offbench.report", "offbench.report.compare", "offbench.report.gridmaps",
-    "offbench.report.leaderboard", "offbench.report.protocols", "offbench.report.qerror",
-    "offbench.report.runs_index", "offbench.report.submit", "offbench.report.site",
-    "offbench.report.site.cards", "offbench.report.site.dataset_page",
-}
+# Modules still to convert (train/seeds.py, rebuilt on the one execution layer). The scan
+# skips them; each must still hold a function-level import of offbench, so a converted
+# module has to leave this set.
+NOT_YET_CONVERTED = {"offbench.train.seeds"}
 
 
 def _module_name(path: Path) -> str:

@@ -198,7 +198,7 @@ def test_catalog_sha_and_reference_sources_are_used(board, monkeypatch):
              "env_id": "CartPole-v1", "ref_min_score": 0.0, "ref_max_score": 200.0,
              "ref_min_source": "catalog: random policy", "ref_max_source": "catalog: expert",
              "metadata": {}}
-    monkeypatch.setattr("offbench.data.catalog_entries", lambda: {DS: entry})
+    monkeypatch.setattr("offbench.report.runs_index.catalog_entries", lambda: {DS: entry})
     build_leaderboards(runs, out, curves=False)
     doc = _doc(out)
     assert doc["dataset"]["sha_source"] == "catalog"

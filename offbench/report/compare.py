@@ -19,11 +19,14 @@ from itertools import combinations
 from pathlib import Path
 from typing import Any
 
+from offbench.data import catalog_entries, load_dataset
 from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 from offbench.report import stats
+from offbench.report.folders import check_can_train
 from offbench.report.protocols import check_like_for_like, existing_runs, planned_protocol
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
 from offbench.runs import missing_seeds
+from offbench.train import ensure_runs, options_for
 
 
 def check_algos(algos: list[str]) -> None:
@@ -165,10 +168,6 @@ def run_missing(
     """Train the algorithm x dataset x seed runs not yet under ``runs_dir`` (reusing the rest),
     with the protocol of the runs already there for these algorithms on that dataset
     (flags in ``overrides`` on top: one that would differ from them is refused)."""
-    from offbench.data import catalog_entries, load_dataset
-    from offbench.report.folders import check_can_train
-    from offbench.train import ensure_runs, options_for
-
     check_algos(algos)
     if not datasets:
         raise InvalidInputError("--run-missing needs --dataset: name the dataset(s) to train "

@@ -16,6 +16,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from matplotlib.colors import ListedColormap
+
+from offbench.report.curves import figure_png, plt
 
 ARROW = {0: (0.0, -1.0), 1: (0.0, 1.0), 2: (-1.0, 0.0), 3: (1.0, 0.0)}  # (dx, dy) on screen
 
@@ -58,8 +61,6 @@ def describe(rollout: dict[str, Any]) -> str:
 
 def _draw_map(ax, env) -> None:
     """The layout as a picture: free white, walls black, start blue, goal green."""
-    from matplotlib.colors import ListedColormap
-
     kinds = {".": 0, "#": 1, "S": 2, "G": 3}
     grid = np.array([[kinds[ch] for ch in row] for row in env.layout])
     cmap = ListedColormap(["#ffffff", "#222222", "#cfe3ff", "#bfeabf"])
@@ -86,8 +87,6 @@ def _trace(ax, states: list[int], cols: int, color: str) -> None:
 def coverage_png(env, support: np.ndarray, best_states: list[int], dataset_id: str,
                  best_return: float) -> bytes:
     """The dataset's (cell, action) coverage with the support-optimal path traced."""
-    from offbench.report.curves import figure_png, plt
-
     fig, ax = plt.subplots(figsize=(1.1 * env.cols + 1, 1.1 * env.rows + 1), dpi=100)
     _draw_map(ax, env)
     for s in env.decision_states():
@@ -108,8 +107,6 @@ def policy_png(env, policies: dict[str, dict[str, Any]], support: np.ndarray,
     ``policies``: method -> ``{"actions": (num_cells,) int, "rollout": greedy_rollout(...),
     "note": str}``.
     """
-    from offbench.report.curves import figure_png, plt
-
     n = max(1, len(policies))
     fig, axes = plt.subplots(n, 1, figsize=(1.1 * env.cols + 1, (1.1 * env.rows + 0.8) * n),
                              dpi=100, squeeze=False)

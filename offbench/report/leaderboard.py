@@ -30,8 +30,10 @@ from typing import Any
 import numpy as np
 from filelock import FileLock
 
+from offbench.data import catalog_entries
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write, temp_name
+from offbench.report import curves as curve_mod
 from offbench.report import stats
 from offbench.report.folders import REGENERATE, claim_folder, tables_folder
 from offbench.report.protocols import check_like_for_like
@@ -214,8 +216,6 @@ def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.D
 def grid_info(dataset_id: str) -> dict[str, Any] | None:
     """What the catalog knows exactly about a grid-world dataset: coverage and the
     support-optimal return (the best any policy using only in-data actions can reach)."""
-    from offbench.data import catalog_entries
-
     entry = catalog_entries().get(dataset_id) or {}
     if "support_optimal_return" not in entry:
         return None
@@ -491,8 +491,6 @@ def label_lines(doc: dict[str, Any]) -> list[str]:
 def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: int, reps: int,
                   seed: int, mixed: str | None = None, label: str | None = None) -> list[str]:
     """One dataset's .json/.csv/.md (and .png) files; returns their names."""
-    from offbench.report import curves as curve_mod
-
     doc = dataset_doc(index, did, out, reps, seed, mixed=mixed, window=window)
     if label:
         doc["label"] = label

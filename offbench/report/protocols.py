@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import BadProtocolError
-from offbench.report.runs_index import Run, scan_runs
+from offbench.report.runs_index import Run, algo_folder, scan_runs
+from offbench.train.protocol import RunProtocol
 
 KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "dataset_sha256")
 # The flag a user would pass to change each field (for the refusals' fixes).
@@ -108,8 +109,6 @@ def check_like_for_like(runs: list[Run], where: str, allow_mixed: bool,
 def existing_runs(runs_dir: str | Path, dataset, algos: list[str],
                   seeds: list[int] | None = None) -> list[Run]:
     """Complete runs of ``algos`` (and ``seeds``) on ``dataset`` already under ``runs_dir``."""
-    from offbench.report.runs_index import algo_folder
-
     if not Path(runs_dir).is_dir():
         return []
     index = scan_runs(runs_dir, expected_sha={dataset.id: dataset.sha256})
@@ -124,8 +123,6 @@ def planned_protocol(existing: list[Run], overrides: dict[str, Any], where: str,
     """The ``RunProtocol`` missing runs train with: the existing runs' own, with flags the
     user gave on top; a flag that would make them differ is refused (unless mixing is
     allowed), naming the runs and the flag."""
-    from offbench.train.protocol import RunProtocol
-
     check_like_for_like(existing, where, allow_mixed, command)
     asked, _ = RunProtocol.split(overrides)
     given = {k for k in overrides if k in {f.name for f in dataclasses.fields(RunProtocol)}}

@@ -26,14 +26,24 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from offbench.agents import builtin_names, spec
+from offbench.data import catalog_entries, load_dataset
+from offbench.envs import make_env
+from offbench.envs.evaluate import env_id_of, env_kwargs_of
+from offbench.envs.gridworld import GridWorldEnv
+from offbench.envs.support import references, support_from_data
 from offbench.errors import DamagedDataError, InvalidInputError
 from offbench.fs import atomic_write
-from offbench.report import GRID_DATASET, stats
+from offbench.report import GRID_DATASET, gridmaps, stats
+from offbench.report.curves import figure_png, plt
 from offbench.report.folders import MARKER, check_can_train, committed_root, tables_folder
+from offbench.report.gridmaps import greedy_rollout
 from offbench.report.leaderboard import (
+    COVERAGE_SUFFIX,
+    POLICY_SUFFIX,
     QERROR_SUFFIX,
     check_writable,
     dump_json,
@@ -52,7 +62,7 @@ from offbench.runs import (
     missing_seeds,
     run_path,
 )
-from offbench.train import DEFAULT_RUNS
+from offbench.train import DEFAULT_RUNS, ensure_runs, options_for
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
@@ -112,10 +122,6 @@ def q_errors(q: np.ndarray, q_star: np.ndarray, in_dataset: np.ndarray) -> dict[
 
 def grid_env(dataset, gamma: float):
     """The grid world the dataset was collected on, with ground truth at ``gamma``."""
-    from offbench.envs import make_env
-    from offbench.envs.evaluate import env_id_of, env_kwargs_of
-    from offbench.envs.gridworld import GridWorldEnv
-
     env_id = env_id_of(dataset)
     inner = make_env(env_id, **env_kwargs_of(dataset)).unwrapped
     if not isinstance(inner, GridWorldEnv):
@@ -130,24 +136,16 @@ def grid_env(dataset, gamma: float):
 
 def horizon_of(dataset) -> int:
     """The time limit of the dataset's env (100 for offbench's grid worlds)."""
-    import gymnasium as gym
-
-    from offbench.envs.evaluate import env_id_of
-
     return int(gym.spec(env_id_of(dataset)).max_episode_steps or 100)
 
 
 def in_dataset_mask(dataset, env) -> np.ndarray:
     """(decision states, actions) bool: which pairs occur in the dataset."""
-    from offbench.envs.support import support_from_data
-
     return support_from_data(env, dataset.observations, dataset.actions)[env.decision_states()]
 
 
 def dataset_refs(dataset, gamma: float) -> dict[str, Any]:
     """The env at ``gamma``, the dataset's support and its exact references there."""
-    from offbench.envs.support import references, support_from_data
-
     env = grid_env(dataset, gamma)
     support = support_from_data(env, dataset.observations, dataset.actions)
     refs = references(env, support, horizon_of(dataset))
@@ -163,8 +161,6 @@ def run_errors(run_dir: Path, dataset, refs_at) -> dict[str, Any]:
 
     ``refs_at(gamma)`` gives :func:`dataset_refs` at the agent's own gamma.
     """
-    from offbench.report.gridmaps import greedy_rollout
-
     obs_dim = dataset.observations.reshape(len(dataset), -1).shape[1]
     agent = load_agent(run_dir, "cpu", (obs_dim, dataset.num_actions))
     ckpt = load_checkpoint(run_dir / CHECKPOINT)  # the update and gamma it trained to
@@ -292,8 +288,6 @@ def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path, options: di
                ) -> tuple[list[dict[str, Any]], list[Path], list[Excluded]]:
     """(Q errors, run folders) of the seeds scored, and the runs whose checkpoint is
     damaged (left out, as a damaged run file is)."""
-    from offbench.train import ensure_runs
-
     if train:
         paths = ensure_runs(algo, dataset, seeds, runs_dir, options, quiet,
                             need_checkpoint=True, protocol=protocol, allow_mixed=allow_mixed)
@@ -356,9 +350,6 @@ def run_qerror(
     ``<runs_dir>/leaderboard``. Bad arguments, a non-grid dataset, an unwritable ``out``
     and runs that are not like for like fail before any training.
     """
-    from offbench.data import catalog_entries, load_dataset
-    from offbench.train import options_for
-
     if not algos or not seeds:
         raise InvalidInputError("qerror needs at least one --algo and one seed")
     check_q_learners(algos)
@@ -404,9 +395,6 @@ def run_qerror(
 def map_files(dataset_id: str, refs: dict[str, Any], policies: dict[str, Any]
               ) -> dict[str, bytes]:
     """The coverage map and the policy map, by file name."""
-    from offbench.report import gridmaps
-    from offbench.report.leaderboard import COVERAGE_SUFFIX, POLICY_SUFFIX
-
     env, best = refs["env"], refs["best"]
     return {
         f"{slug(dataset_id)}{COVERAGE_SUFFIX}": gridmaps.coverage_png(
@@ -450,8 +438,6 @@ def _paper_table(doc: dict[str, Any]) -> list[str]:
 
 
 def render_markdown(doc: dict[str, Any], figure: bool = True, maps: bool = True) -> str:
-    from offbench.report.leaderboard import COVERAGE_SUFFIX, POLICY_SUFFIX
-
     p, refs, did = doc["pairs"], doc["references"], doc["dataset"]["id"]
     lines = [
         f"# Grid-world Q error against exact Q* and Q_bc: `{did}`",
@@ -515,8 +501,6 @@ def heatmap_png(diffs: dict[str, np.ndarray], env, mask: np.ndarray, dataset_id:
 
     Walls and the goal are grey; a dot marks an out-of-dataset pair.
     """
-    from offbench.report.curves import figure_png, plt
-
     states = env.decision_states()
     names = ["up", "down", "left", "right"]
     vmax = max(float(np.abs(d).max()) for d in diffs.values()) or 1.0

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from offbench.data import catalog_entries, store
 from offbench.data.ids import parse_id
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.runs import (
@@ -187,8 +188,6 @@ def _catalog_file_sha(entry: dict) -> str | None:
 
 def lookup_dataset(dataset_id: str) -> DatasetInfo | None:
     """The catalog's (else the local store's) sha256 and reference scores for an id."""
-    from offbench.data import catalog_entries, store
-
     try:
         entry = catalog_entries().get(dataset_id)
     except (OSError, ValueError, OffbenchError):

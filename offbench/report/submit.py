@@ -29,8 +29,10 @@ from offbench.data import catalog_entries
 from offbench.errors import BadProtocolError, InvalidInputError, did_you_mean
 from offbench.fs import atomic_write, make_dirs
 from offbench.report.folders import MARKER, committed_root
+from offbench.report.leaderboard import build_leaderboards
 from offbench.report.protocols import describe, protocol_of, who
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
+from offbench.report.site import build_site
 from offbench.runs import CONFIG, EVALS, SUMMARY, run_path
 from offbench.sweep.cells import Cell, seed_text
 from offbench.sweep.protocol import SweepProtocol, cells_of, load_protocol, option_names
@@ -219,9 +221,6 @@ def _record_text(name: str, record: Any) -> str:
 def build_board(sub: Submission) -> dict[str, Any]:
     """The submission's tables and website from ``sub.runs`` (its runs and the copies),
     like for like unless ``updates`` said otherwise (then mixed, and labelled)."""
-    from offbench.report.leaderboard import build_leaderboards
-    from offbench.report.site import build_site
-
     built = build_leaderboards(sub.runs, sub.tables, datasets=list(sub.datasets),
                                window=sub.protocol.window, label=sub.label,
                                allow_mixed=sub.updates is not None)

@@ -24,11 +24,14 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from offbench.data import catalog_entries
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write, remove_stale_temps, staging_dir, temp_name
 from offbench.report import stats
 from offbench.report.leaderboard import DEFAULT_WINDOW, locked, read_docs
 from offbench.report.runs_index import RunIndex, scan_runs
+from offbench.report.site import assets, cards, dataset_page, index_page, qerror_section
+from offbench.report.site.html import page
 
 SITE = "site"  # the folder inside a leaderboard folder
 
@@ -36,9 +39,6 @@ SITE = "site"  # the folder inside a leaderboard folder
 def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict[str, dict],
            window: int, reps: int, seed: int) -> dict[str, bytes | str]:
     """Every file of the site by its path inside it."""
-    from offbench.report.site import assets, cards, dataset_page, index_page, qerror_section
-    from offbench.report.site.html import page
-
     files: dict[str, bytes | str] = {
         "assets/plotly.min.js": assets.plotly_bundle().read_bytes(),
         "assets/site.js": assets.JS, "assets/site.css": assets.CSS,
@@ -83,8 +83,6 @@ def build_site(
     """Write ``<out>/site/`` from the tables in ``out`` (built first by
     ``build_leaderboards``) and the runs under ``runs``; ``cards``: the standard ids to
     make a card for (default: the whole catalog). Returns the folder, its files and bytes."""
-    from offbench.data import catalog_entries
-
     out = Path(out)
     docs = sorted(read_docs(out), key=lambda d: d["dataset"]["dataset_id"])
     if not docs:

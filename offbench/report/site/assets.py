@@ -5,16 +5,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import plotly
+
 from offbench.errors import InvalidInputError
 
 
 def plotly_bundle() -> Path:
     """plotly.js as the plotly Python package ships it (``package_data/plotly.min.js``)."""
-    try:
-        import plotly
-    except ImportError:
-        raise InvalidInputError("the leaderboard site needs plotly: pip install 'plotly>=5'"
-                                ) from None
     path = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
     if not path.is_file():
         raise InvalidInputError(f"plotly's offline bundle is missing ({path}); reinstall "

@@ -18,8 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from offbench.data import catalog, hdf5, store
 from offbench.errors import OffbenchError
+from offbench.report import gridmaps
 from offbench.report.leaderboard import COVERAGE_SUFFIX, quality
+from offbench.report.qerror import dataset_refs
 from offbench.report.runs_index import dataset_folder
 from offbench.report.site.html import code, dl, esc, figure, layout_of, rounded
 
@@ -35,8 +38,6 @@ def load_data(dataset_id: str, entry: dict[str, Any]):
     """(Dataset, where it was read) from the bundled mirror if its bytes match the
     catalog's sha256, else from the local store; (None, why not) otherwise. Nothing is
     downloaded or installed: a card is built from what is on this machine."""
-    from offbench.data import catalog, hdf5, store
-
     info = entry.get("files", {}).get(store.DATA_FILE, {})
     path = catalog.bundled_mirror() / str(info.get("path", ""))
     try:
@@ -72,9 +73,6 @@ def return_histogram(returns: np.ndarray, dataset_id: str):
 
 def coverage_png(dataset) -> bytes:
     """The grid world's coverage map, drawn as ``offbench qerror`` draws it."""
-    from offbench.report import gridmaps
-    from offbench.report.qerror import dataset_refs
-
     refs = dataset_refs(dataset, GAMMA)
     best = refs["best"]
     return gridmaps.coverage_png(refs["env"], refs["support"], best["states"], dataset.id,
@@ -147,8 +145,6 @@ def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables:
                ) -> str:
     """The page body of one card; a coverage map ``offbench qerror`` left in the
     leaderboard folder ``tables`` is used, not drawn again (inline, so a card is one file)."""
-    from offbench.data import catalog
-
     mpath = catalog.bundled_mirror() / str(entry.get("manifest", {}).get("path", ""))
     try:
         manifest = json.loads(mpath.read_text(encoding="utf-8")) if mpath.is_file() else None

@@ -12,6 +12,9 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from offbench.agents.registry import display_label, display_order
+from offbench.report.compare import _pairs
+from offbench.report.curves import mean_band, seed_curves
 from offbench.report.leaderboard import _fmt, _listing, grid_lines
 from offbench.report.palette import algo_color
 from offbench.report.runs_index import Run, RunIndex, dataset_folder
@@ -127,8 +130,6 @@ def curve_figures(index: RunIndex, did: str, window: int, reps: int, seed: int
     """(figure id, plotly figure) per panel the PNG draws: return, and normalized score
     when every evaluation has one. One legend entry per algorithm; its band and raw dots
     share its legend group, so a click on the entry hides all three."""
-    from offbench.agents.registry import display_order
-
     algos = display_order(index.algos(did))
     runs = {a: index.select(did, a) for a in algos}
     with_norm = bool(algos) and all(e.get("normalized") is not None for rs in runs.values()
@@ -152,9 +153,6 @@ def _curve_figure(did: str, runs: dict, key: str, label: str, window: int, reps:
 def _algo_traces(algo: str, rs: list, key: str, label: str, window: int, reps: int,
                  seed: int, color: str) -> list:
     """Band, mean line (the legend entry) and raw means of one algorithm."""
-    from offbench.agents.registry import display_label
-    from offbench.report.curves import mean_band, seed_curves
-
     updates, values, raw = seed_curves(rs, key, window)
     if updates.size == 0:
         return []
@@ -181,8 +179,6 @@ def _algo_traces(algo: str, rs: list, key: str, label: str, window: int, reps: i
 def pairs_matrix(index: RunIndex, doc: dict[str, Any], reps: int, seed: int) -> str:
     """P(row beats column) over seeds (``compare``'s Mann-Whitney statistic), with the CI
     of the difference of means on hover; P(B > A) = 1 - P(A > B), ties counting 1/2."""
-    from offbench.report.compare import _pairs
-
     did = doc["dataset"]["dataset_id"]
     algos = [row["algo"] for row in doc["rows"]]  # the table's order: best IQM first
     groups = {a: index.select(did, a) for a in algos}
