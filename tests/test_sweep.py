@@ -317,7 +317,7 @@ def test_a_worker_whose_driver_died_leaves_without_a_traceback():
     import sys
 
     code = ("from multiprocessing import Pipe\n"
-            "from offbench.sweep.local import _send\n"
+            "from offbench.engine.local import send as _send\n"
             "driver, worker = Pipe()\n"
             "driver.close()\n"
             "_send(worker, ('progress', 'x' * 100000))\n"

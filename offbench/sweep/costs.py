@@ -28,9 +28,9 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from offbench.engine import Backend
 from offbench.errors import OffbenchError
 from offbench.runs import CONFIG, SUMMARY, stored_runs
-from offbench.sweep.backend import Backend
 from offbench.sweep.cells import Cell, seed_text
 from offbench.sweep.driver import CellState, plan, run_plan
 from offbench.train.protocol import RunProtocol

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from offbench.sweep.backend import Backend, Event
+from offbench.engine import Backend, Event, Runner
 from offbench.sweep.cells import Cell, Task, standing, write_back
+from offbench.sweep.worker import cell_task
 from offbench.train.protocol import resolve_options
 
 
@@ -83,24 +83,18 @@ def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[
              retries: int = 2, on_change: Callable[[list[CellState]], None] | None = None,
              logger: str | None = None) -> dict[str, Any]:
     """Run every queued cell to done or failed; returns the report (see :func:`report`).
-    ``logger``: each cell's loggers besides the JSONL (``run_seeds(logger=)``)."""
+    ``logger``: each cell's loggers besides the JSONL (``run_seeds(logger=)``). The
+    engine's runner submits the cells and retries them; each attempt's task is built
+    when it starts, so a retry ships the partial run files of the attempts before it."""
     started = time.perf_counter()
-    queue = deque(s for s in states if s.status == "queued")
     by_key = {s.cell.key: s for s in states}
-    running: set[str] = set()
-    backend = make_backend() if queue else None
+    todo = [s.cell.key for s in states if s.status == "queued"]
+    backend = make_backend() if todo else None
     try:
-        while queue or running:
-            while queue and len(running) < backend.slots:
-                state = queue.popleft()
-                state.status, state.attempts, state.done_updates = \
-                    "running", state.attempts + 1, 0
-                backend.submit(Task(state.cell, state.ship, state.attempts, logger))
-                running.add(state.cell.key)
-            for event in backend.poll(0.5):
-                _handle(event, by_key, running, queue, runs, retries)
-            if on_change:
-                on_change(states)
+        if backend is not None:
+            _run(Runner(backend, lambda key, attempt: cell_task(Task(
+                by_key[key].cell, by_key[key].ship, attempt, logger)), retries),
+                todo, by_key, runs, states, on_change)
     finally:
         startup = list(getattr(backend, "startup_s", []) or [])
         costs = getattr(backend, "costs", None)  # a backend's own per-cell costs, if it has
@@ -112,12 +106,24 @@ def run_plan(states: list[CellState], runs: str | Path, make_backend: Callable[[
     return result
 
 
-def _handle(event: Event, by_key: dict[str, CellState], running: set[str], queue: deque,
-            runs: str | Path, retries: int) -> None:
-    state = by_key.get(event.key)
+def _run(runner: Runner, todo: list[str], by_key: dict[str, CellState], runs: str | Path,
+         states: list[CellState], on_change: Callable[[list[CellState]], None] | None) -> None:
+    for key in todo:
+        runner.add(key)
+    while runner.busy:
+        for event in runner.step(0.5):
+            _handle(event, by_key, runs)
+        if on_change:
+            on_change(states)
+
+
+def _handle(event: Event, by_key: dict[str, CellState], runs: str | Path) -> None:
+    state = by_key.get(event.id)
     if state is None:
         return
-    if event.kind == "progress" and "updates" in event.data:
+    if event.kind == "submitted":
+        state.status, state.attempts, state.done_updates = "running", event.data, 0
+    elif event.kind == "progress" and "updates" in event.data:
         state.done_updates += event.data["updates"] * event.data["seeds"]
     elif event.kind == "progress" and "partial" in event.data:
         # only the running attempt's: a late one (Ray's inbox) must not undo a result
@@ -136,15 +142,9 @@ def _handle(event: Event, by_key: dict[str, CellState], running: set[str], queue
         state.train_s += max((s.get("wall_time_s") or 0.0
                               for s in event.data.summaries), default=0.0)
         state.status, state.error, state.done_updates = "done", None, state.seed_updates
-        running.discard(event.key)
     elif event.kind == "failed":
         state.error = str(event.data)
-        running.discard(event.key)
-        if state.attempts <= retries:
-            state.status = "queued"
-            queue.append(state)  # last: the other cells go first, a flaky one waits
-        else:
-            state.status = "failed"
+        state.status = "failed" if event.final else "queued"
 
 
 def report(states: list[CellState], runs: str | Path, wall_s: float,

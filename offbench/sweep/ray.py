@@ -36,10 +36,10 @@ from typing import Any
 import ray
 
 from offbench.data import catalog_entries, load_dataset
+from offbench.engine import Event, Task, error_line
 from offbench.errors import OffbenchError
-from offbench.sweep.backend import Event, error_line
-from offbench.sweep.cells import Cell, Task, has_dataset, offer_dataset, run_cell
-from offbench.sweep.worker import apply_env, setup, task_env
+from offbench.sweep.cells import Cell, has_dataset, offer_dataset
+from offbench.sweep.worker import setup_actor
 from offbench.train.seeds import available_cores
 
 _PROGRESS_EVERY_S = 0.5
@@ -66,26 +66,26 @@ class _CellActor:
     def __init__(self, inbox) -> None:
         self.init_start = time.time()
 
-        setup()
+        setup_actor()
         self.inbox, self.ready_at = inbox, time.time()
 
-    def run(self, serial: int, task: Task, env: dict[str, str], dataset: list,
-            submitted: float) -> tuple:
-        """(``done``, Result, timings) or (``failed``, one line, timings). ``dataset`` is
+    def run(self, serial: int, task: Task, dataset: list, submitted: float) -> tuple:
+        """(``done``, Result, timings) or (``failed``, one line, timings) of an engine
+        task on a cell (:func:`offbench.sweep.worker.cell_task`). ``dataset`` is
         ``[ObjectRef]``, nested so that Ray fetches it only when this actor lacks it."""
         started = time.time()
-        apply_env(env)
+        cell = task.args[0].cell
         self.inbox.add.remote([(serial, "started", os.getpid())])
         times = {"submitted": submitted, "started": started, "ready_at": self.ready_at,
                  "init_s": self.ready_at - self.init_start, "ship_s": 0.0}
         progress = _Progress(self.inbox, serial)
         try:
-            if not has_dataset(task.cell.dataset):
+            if not has_dataset(cell.dataset):
                 t0 = time.perf_counter()
                 # a copy: the object store's arrays are read-only and shared by the node
-                offer_dataset(task.cell.dataset, copy.deepcopy(ray.get(dataset[0])))
+                offer_dataset(cell.dataset, copy.deepcopy(ray.get(dataset[0])))
                 times["ship_s"] = time.perf_counter() - t0
-            result = run_cell(task, progress)
+            result = task.fn(*task.args, report=progress)
             progress.flush()
             result.seconds += times["ship_s"]
             result.load_s += times["ship_s"]
@@ -134,7 +134,7 @@ class _Slot:
 
 @dataclasses.dataclass
 class _Running:
-    key: str
+    key: Any
     slot: _Slot
     submitted: float
 
@@ -150,7 +150,6 @@ class RayBackend:
     cluster's CPUs)."""
 
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
-        self._env = task_env
         self._owns = _connect(address, workers)
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = max(1, workers or cpus)
@@ -168,16 +167,16 @@ class RayBackend:
 
     # ---- submit --------------------------------------------------------------------
     def submit(self, task: Task) -> None:
-        key = task.cell.key
+        key, cell = task.id, task.args[0].cell
         try:
-            ref = self._dataset_ref(task.cell.dataset)
+            ref = self._dataset_ref(cell.dataset)
         except Exception as exc:  # noqa: BLE001 - the driver cannot load it: this cell fails
             self._pending.append(Event("failed", key, error_line(exc)))
             return
-        slot = self._free_slot(_gpus(task.cell))
+        slot = self._free_slot(_gpus(cell))
         self._serial += 1
         slot.serial, now = self._serial, time.time()
-        result = slot.actor.run.remote(self._serial, task, self._env(), [ref], now)
+        result = slot.actor.run.remote(self._serial, task, [ref], now)
         self._running[result] = _Running(key, slot, now)
         self._serials[self._serial] = result
 
@@ -258,7 +257,7 @@ class RayBackend:
             raise OffbenchError(f"Ray actors die before finishing a cell ({why}); check that "
                                 "offbench is installed on every node (pip install "
                                 "'offbench[ray]') and run one cell with `offbench eval`")
-        return Event("failed", run.key, f"worker died (Ray actor: {why})")
+        return Event("failed", run.key, f"worker died (Ray actor: {why})", died=True)
 
     def _record(self, slot: _Slot, times: dict[str, float], received: float) -> None:
         if slot.tasks == 0:

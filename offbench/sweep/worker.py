@@ -1,25 +1,26 @@
-"""What a sweep worker process sets up once, whatever the backend (local, Ray actor).
+"""A sweep worker, whatever the backend: its set-up, and a cell as an engine task.
 
 Imported by the local backend's fork server (so forked workers inherit torch and the
-training code already imported) and called once per worker: one torch thread (a worker
-is one core), the spared ``torch._dynamo`` import, death with the parent, and the
-per-process dataset cache.
+training code already imported). :func:`setup` runs once per worker after the engine's
+own start-up (one thread, death with the parent): the spared ``torch._dynamo`` import
+and the per-process dataset cache.
 """
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
+from collections.abc import Callable
+from typing import Any
 
-import torch
+import torch  # noqa: F401 - imported once here, inherited by forked workers
 
-import offbench.train.loop  # noqa: F401 - imported once here, inherited by forked workers
+import offbench.train.loop  # noqa: F401
 import offbench.train.seeds  # noqa: F401
-from offbench.sweep.cells import cache_datasets, clear_stale_scratch
+from offbench.engine import Task as EngineTask
+from offbench.engine.process import start_worker
+from offbench.sweep.cells import Result, Task, cache_datasets, clear_stale_scratch, run_cell
 from offbench.train.loop import skip_dynamo_import
 
-_PR_SET_PDEATHSIG = 1
 # The driver's settings a cell must see (store, remote, test hooks): a worker forked from
 # the fork server, or a Ray actor, has the environment of its own start, so each task
 # brings them.
@@ -40,17 +41,25 @@ def apply_env(env: dict[str, str]) -> None:
 
 
 def setup() -> None:
-    torch.set_num_threads(1)
+    """Once per local worker (the engine has started it)."""
     skip_dynamo_import()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to answer
-    _die_with_parent()
     cache_datasets()
     clear_stale_scratch()  # in /dev/shm and the temp folder: either may hold a dead one's
 
 
-def _die_with_parent() -> None:
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    except (OSError, AttributeError):
-        pass  # not Linux: the closed pipe to the driver still ends the worker
+def setup_actor() -> None:
+    """Once per Ray actor: the engine's worker start-up, then :func:`setup`."""
+    start_worker(os.getppid(), forked=False, threads=1)
+    setup()
+
+
+def cell_task(task: Task) -> EngineTask:
+    """A cell as an engine task, with the driver's settings as they are now."""
+    return EngineTask(task.cell.key, run_cell_task, (task, task_env()))
+
+
+def run_cell_task(task: Task, env: dict[str, str],
+                  report: Callable[[dict[str, Any]], None]) -> Result:
+    """In a worker: one cell under the driver's settings."""
+    apply_env(env)
+    return run_cell(task, report)

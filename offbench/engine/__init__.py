@@ -1,0 +1,19 @@
+"""The execution layer under ``offbench eval`` and ``offbench sweep``: tasks on workers.
+
+It knows tasks, workers and events, nothing about algorithms or runs. :mod:`core`: a
+:class:`Task` (an id, a module-level function and its arguments), the :class:`Event` a
+backend reports, the :class:`Backend` protocol, and :class:`Runner` (the queue and the
+retries). :mod:`process`: what every worker process does at start-up (one thread, die
+with the parent, Ctrl-C left to the parent). :mod:`local`: the local backend, worker
+processes on this machine. It sits just above ``errors`` and imports nothing else of
+offbench; the Ray backend is the sweep's (:mod:`offbench.sweep.ray`), on this protocol.
+"""
+
+from __future__ import annotations
+
+from offbench.engine.core import Backend, Event, Runner, Task, error_line, exit_text
+from offbench.engine.local import LocalBackend, start_method
+from offbench.engine.process import exit_if_orphaned, parent_pid
+
+__all__ = ["Backend", "Event", "LocalBackend", "Runner", "Task", "error_line",
+           "exit_if_orphaned", "exit_text", "parent_pid", "start_method"]
