@@ -93,8 +93,8 @@ class Runner:
     def busy(self) -> bool:
         return bool(self.queue or self.running)
 
-    def step(self, timeout: float) -> list[Event]:
-        """Submit what fits, then the backend's events (retries queued, ``final`` set)."""
+    def submit_ready(self) -> list[Event]:
+        """Submit the queued tasks that fit; their ``submitted`` events."""
         events = []
         while self.queue and len(self.running) < self.backend.slots:
             task_id = self.queue.popleft()
@@ -102,6 +102,11 @@ class Runner:
             events.append(Event("submitted", task_id, attempt))
             self.backend.submit(self.make(task_id, attempt))
             self.running.add(task_id)
+        return events
+
+    def step(self, timeout: float) -> list[Event]:
+        """Submit what fits, then the backend's events (retries queued, ``final`` set)."""
+        events = self.submit_ready()
         for event in self.backend.poll(timeout):
             if event.kind in ("done", "failed"):
                 self.running.discard(event.id)

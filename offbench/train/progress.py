@@ -30,16 +30,6 @@ def ignore(event: dict[str, Any]) -> None:
     """The reporter of a run nobody watches."""
 
 
-class QueueReporter:
-    """A worker's reporter: events go to the parent's display through ``queue``."""
-
-    def __init__(self, queue, row: int) -> None:
-        self.queue, self.row = queue, row
-
-    def __call__(self, event: dict[str, Any]) -> None:
-        self.queue.put(("progress", self.row, event))
-
-
 class Display:
     """The rows of one `offbench eval`: updates done / total, seed-updates/s, last
     evaluation, ETA; a state column says what a row waits on (start-up, pre-training)."""

@@ -5,21 +5,22 @@ worker processes forked from it, one torch thread each), cutting one seed at a
 checkpoint between two of them when an even share needs it (:func:`plan_pieces`).
 Within a trainer, pieces with the same start and stop are stacked into one model when
 the agent can stack. A seed's numbers do not depend on the plan, so the defaults may
-follow the machine's cores. Workers die with their parent; the parent shows one live
-progress display fed by them (:mod:`offbench.train.progress`).
+follow the machine's cores. The workers are the execution layer's
+(:mod:`offbench.engine`: each share is one task; they die with their parent); the parent
+shows one live progress display fed by their events (:mod:`offbench.train.progress`).
 """
 
 from __future__ import annotations
 
 import bisect
 import dataclasses
+import multiprocessing
 import os
-import signal
-import sys
+import threading
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from offbench import runs
+from offbench import engine, runs
 from offbench.agents import spec
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import progress
@@ -33,7 +34,6 @@ from offbench.train.protocol import (
 # Below this many seed-updates a second core saves less than a forked worker's start-up
 # (~0.3 s: it inherits the imports and the dataset), so small runs stay in one process.
 WORKER_MIN_SEED_UPDATES = 4_000
-_PR_SET_PDEATHSIG = 1
 
 
 def available_cores() -> int:
@@ -176,54 +176,43 @@ def _run_share(job: _Job, pieces: list[Piece], report, check) -> list[dict[str, 
     return summaries
 
 
-def _worker_init(parent: int) -> None:
-    """Die with the parent: a SIGKILLed ``offbench eval`` must not leave trainers behind.
-    Ctrl-C reaches the whole process group; the parent alone answers it (it stops us)."""
-    import ctypes
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    except (OSError, AttributeError):
-        pass  # not Linux: the parent-pid check at each log point remains
-    runs.stop_when_orphaned(parent)
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
+_JOB: _Job | None = None  # in a worker: the eval it trains for (set once, at start-up)
 
 
-def _orphan_check(parent: int) -> None:
-    if os.getppid() != parent:
-        os._exit(1)
+def _worker_init(job: _Job) -> None:
+    """Once per worker, after the engine tied it to its parent: the job (inherited under
+    fork, with the cut events), and a stop at the next log point once the parent died."""
+    global _JOB
+    _JOB = job
+    runs.stop_when_orphaned(engine.parent_pid())
 
 
-def _worker(job: _Job, pieces: list[Piece], row: int, queue, parent: int) -> None:
-    import pickle
-    import traceback
+def _share_task(pieces: list[Piece], report: progress.Reporter) -> list[dict[str, Any]]:
+    return _run_share(_JOB, pieces, report, engine.exit_if_orphaned)
 
-    _worker_init(parent)
-    try:
-        summaries = _run_share(job, pieces, progress.QueueReporter(queue, row),
-                               lambda: _orphan_check(parent))
-        queue.put(("done", row, summaries))
-    except BaseException as exc:  # noqa: BLE001 - every failure goes to the parent
-        if not isinstance(exc, OffbenchError):
-            exc = OffbenchError(f"worker {row} failed:\n{traceback.format_exc()}")
-        try:
-            pickle.dumps(exc)
-        except Exception:  # noqa: BLE001 - an unpicklable error still reaches the parent
-            exc = OffbenchError(str(exc))
-        queue.put(("error", row, exc))
+
+def _failure(event: engine.Event) -> OffbenchError:
+    """A worker's failure as the parent raises it (its row is the task id)."""
+    if event.died:
+        return OffbenchError(f"worker {event.id} stopped (exit code {event.exitcode}) "
+                             "before finishing; rerun with --resume")
+    if isinstance(event.error, OffbenchError):
+        return event.error
+    return OffbenchError(f"worker {event.id} failed:\n{event.detail}")
 
 
 class _Collector:
-    """The parent's listener: progress into the display, results and failures from the
-    workers (a worker that dies without a word is a failure too)."""
+    """The parent's listener, on a thread: the engine's events into the display, results
+    and failures from the workers (a worker that dies without a word is a failure too)."""
 
-    def __init__(self, queue, procs: dict[int, Any], display: progress.Display) -> None:
-        import threading
-
-        self.queue, self.procs, self.display = queue, procs, display
+    def __init__(self, backend: engine.LocalBackend, shares: list[list[Piece]],
+                 display: progress.Display) -> None:
+        self.backend, self.display, self.rows = backend, display, len(shares) - 1
+        self.runner = engine.Runner(
+            backend, lambda row, attempt: engine.Task(row, _share_task, (shares[row],)))
+        for row in range(1, len(shares)):
+            self.runner.add(row)
+        self.runner.submit_ready()  # now: every worker is there to take its share
         self.results: dict[int, list] = {}
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -233,27 +222,15 @@ class _Collector:
         self._thread.start()
 
     def _loop(self) -> None:
-        import queue as queues
-
         while not self._stop.is_set() and self.error is None and \
-                len(self.results) < len(self.procs):
-            try:
-                kind, row, payload = self.queue.get(timeout=0.2)
-            except queues.Empty:
-                self._check_alive()
-                continue
-            if kind == "progress":
-                self.display.handle(row, payload)
-            elif kind == "done":
-                self.results[row] = payload
-            else:
-                self.error = payload
-
-    def _check_alive(self) -> None:
-        for row, proc in self.procs.items():
-            if row not in self.results and proc.exitcode is not None:
-                self.error = OffbenchError(f"worker {row} stopped (exit code {proc.exitcode}) "
-                                           "before finishing; rerun with --resume")
+                len(self.results) < self.rows:
+            for event in self.runner.step(0.2):
+                if event.kind == "progress":
+                    self.display.handle(event.id, event.data)
+                elif event.kind == "done":
+                    self.results[event.id] = event.data
+                elif event.kind == "failed" and self.error is None:
+                    self.error = _failure(event)
 
     def check(self) -> None:
         if self.error is not None:
@@ -266,12 +243,8 @@ class _Collector:
 
     def close(self) -> None:
         self._stop.set()
-        for proc in self.procs.values():
-            if proc.is_alive():
-                proc.terminate()
-        for proc in self.procs.values():
-            proc.join(5)
         self._thread.join(5)
+        self.backend.close()
 
 
 def _label(pieces: list[Piece], num_updates: int, starts: dict[int, int]) -> str:
@@ -283,20 +256,11 @@ def _label(pieces: list[Piece], num_updates: int, starts: dict[int, int]) -> str
     return "seeds " + ",".join(one(p) for p in pieces)
 
 
-def _start_method() -> str:
-    """fork where it is safe (Linux): a worker inherits the imported modules and the loaded
-    dataset instead of importing and loading them again (~3-5 s each)."""
-    import multiprocessing
-
-    return "fork" if sys.platform == "linux" and "fork" in \
-        multiprocessing.get_all_start_methods() else "spawn"
-
-
 def _train_shares(job: _Job, shares: list[list[Piece]], starts: dict[int, int],
                   quiet: bool, report: progress.Reporter | None = None
                   ) -> list[dict[str, Any]]:
-    """The parent trains the first share and workers the others, under one display."""
-    import multiprocessing
+    """The parent trains the first share and workers (the engine's) the others, under
+    one display."""
 
     n = job.protocol.num_updates
     labels = [f"w{i} {_label(sh, n, starts)}" for i, sh in enumerate(shares)]
@@ -306,16 +270,16 @@ def _train_shares(job: _Job, shares: list[list[Piece]], starts: dict[int, int],
     if len(shares) == 1:
         with progress.Display(labels, totals, quiet) as display:
             return _run_share(job, shares[0], display.reporter(0), lambda: None)
-    ctx = multiprocessing.get_context(_start_method())
+    # fork where it is safe (Linux): a worker inherits the imported modules and the loaded
+    # dataset instead of importing and loading them again (~3-5 s each)
+    ctx = multiprocessing.get_context(engine.start_method("fork"))
     job = dataclasses.replace(job, cuts={k: ctx.Event() for k in job.cuts})
-    queue = ctx.Queue()
-    procs = {row: ctx.Process(target=_worker, args=(job, shares[row], row, queue, os.getpid()),
-                              daemon=True) for row in range(1, len(shares))}
     _before_fork()
-    for proc in procs.values():  # before any thread of ours starts: a fork copies only one
-        proc.start()
+    # before any thread of ours starts (a fork copies only one), and never again after
+    backend = engine.LocalBackend(len(shares) - 1, ctx.get_start_method(), init=_worker_init,
+                                  init_args=(job,), respawn=False)
     display = progress.Display(labels, totals, quiet)
-    collector = _Collector(queue, procs, display)
+    collector = _Collector(backend, shares, display)
     try:
         with display:
             collector.start()
