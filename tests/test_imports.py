@@ -22,7 +22,7 @@ ENTRY = "offbench.cli"  # the console script's module (checked against pyproject
 # offbench, so a converted module has to leave this set.
 NOT_YET_CONVERTED = {
     "offbench.api", "offbench.cli.eval", "offbench.sweep.cells",
-    "offbench.train", "offbench.train.ensure", "offbench.train.seeds",
+    "offbench.train", "offbench.train.ensure",
     "offbench.report", "offbench.report.compare", "offbench.report.gridmaps",
     "offbench.report.leaderboard", "offbench.report.protocols", "offbench.report.qerror",
     "offbench.report.runs_index", "offbench.report.submit", "offbench.report.site",

@@ -20,10 +20,15 @@ import threading
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from offbench import engine, runs
+import torch
+
+from offbench import data, engine, runs
 from offbench.agents import spec
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import progress
+from offbench.train.loggers import resolve_loggers
+from offbench.train.loop import check_trainable, skip_dynamo_import, train_stacked
+from offbench.train.precision import check_supported
 from offbench.train.protocol import (
     RunProtocol,
     check_memory,
@@ -152,8 +157,6 @@ def _run_share(job: _Job, pieces: list[Piece], report, check) -> list[dict[str, 
     ``check`` raises (or exits) when the share must stop: another trainer failed or the
     parent died. A tail piece waits for its head's checkpoint, checking meanwhile.
     """
-    from offbench.train.loop import train_stacked
-
     summaries = []
     for group in stack_groups(pieces, job.stack):
         first = group[0]
@@ -304,10 +307,6 @@ def _checked(report: progress.Reporter, collector: _Collector) -> progress.Repor
 def _before_fork() -> None:
     """A child forked from a parent whose torch ran a parallel op may hang in OpenMP: set
     one thread first. The children inherit the spared torch._dynamo import."""
-    import torch
-
-    from offbench.train.loop import skip_dynamo_import
-
     torch.set_num_threads(1)
     skip_dynamo_import()
 
@@ -365,17 +364,13 @@ def run_seeds(
     logger names (or a comma list, or classes) besides the always-on JSONL, e.g.
     ``"tensorboard"`` (:mod:`offbench.train.loggers`); each worker writes its own seeds'.
     """
-    from offbench.data import catalog_entries, load_dataset
-    from offbench.train.loggers import resolve_loggers
-    from offbench.train.loop import check_trainable
-    from offbench.train.precision import check_supported
-
     check_seed_count(seeds)
     loggers = resolve_loggers(logger)
     protocol, config = resolve_options(algo, overrides, protocol)
     check_supported(protocol.precision, getattr(config, "device", "cpu"))
     runs.ensure_writable(out)
-    dataset = load_dataset(dataset_id, download=dataset_id in catalog_entries())
+    # looked up on the module at each call: a sweep worker caches datasets there
+    dataset = data.load_dataset(dataset_id, download=dataset_id in data.catalog_entries())
     check_trainable(dataset)
     job = _Job(algo, dataset, config, protocol, out, False, resume, {}, loggers)
     _check_memory(job, len(seeds), workers, stack_seeds)
