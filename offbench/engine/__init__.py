@@ -5,8 +5,9 @@ It knows tasks, workers and events, nothing about algorithms or runs. :mod:`core
 backend reports, the :class:`Backend` protocol, and :class:`Runner` (the queue and the
 retries). :mod:`process`: what every worker process does at start-up (one thread, die
 with the parent, Ctrl-C left to the parent). :mod:`local`: the local backend, worker
-processes on this machine. It sits just above ``errors`` and imports nothing else of
-offbench; the Ray backend is the sweep's (:mod:`offbench.sweep.ray`), on this protocol.
+processes on this machine. :mod:`ray`: the Ray backend, actors on a cluster (optional:
+``offbench[ray]``; not imported here, import it when asked for Ray). The layer sits just
+above ``errors`` and imports nothing else of offbench.
 """
 
 from __future__ import annotations

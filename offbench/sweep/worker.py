@@ -1,9 +1,9 @@
 """A sweep worker, whatever the backend: its set-up, and a cell as an engine task.
 
 Imported by the local backend's fork server (so forked workers inherit torch and the
-training code already imported). :func:`setup` runs once per worker after the engine's
-own start-up (one thread, death with the parent): the spared ``torch._dynamo`` import
-and the per-process dataset cache.
+training code already imported). :func:`setup` runs once per worker (a local process or
+a Ray actor) after the engine's own start-up (one thread, death with the parent): the
+spared ``torch._dynamo`` import and the per-process dataset cache.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import torch  # noqa: F401 - imported once here, inherited by forked workers
 import offbench.train.loop  # noqa: F401
 import offbench.train.seeds  # noqa: F401
 from offbench.engine import Task as EngineTask
-from offbench.engine.process import start_worker
 from offbench.sweep.cells import Result, Task, cache_datasets, clear_stale_scratch, run_cell
 from offbench.train.loop import skip_dynamo_import
 
@@ -41,16 +40,10 @@ def apply_env(env: dict[str, str]) -> None:
 
 
 def setup() -> None:
-    """Once per local worker (the engine has started it)."""
+    """Once per worker, local or Ray (the engine has started it)."""
     skip_dynamo_import()
     cache_datasets()
     clear_stale_scratch()  # in /dev/shm and the temp folder: either may hold a dead one's
-
-
-def setup_actor() -> None:
-    """Once per Ray actor: the engine's worker start-up, then :func:`setup`."""
-    start_worker(os.getppid(), forked=False, threads=1)
-    setup()
 
 
 def cell_task(task: Task) -> EngineTask:
