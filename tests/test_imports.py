@@ -17,11 +17,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "offbench"
 ENTRY = "offbench.cli"  # the console script's module (checked against pyproject below)
 
-# Modules still to convert (train/seeds.py, rebuilt on the one execution layer). The scan
-# skips them; each must still hold a function-level import of offbench, so a converted
-# module has to leave this set.
-NOT_YET_CONVERTED = {"offbench.train.seeds"}
-
 
 def _module_name(path: Path) -> str:
     parts = path.relative_to(ROOT).with_suffix("").parts
@@ -129,14 +124,9 @@ def test_the_help_summaries_are_the_commands_own():
 
 
 def test_imports_of_offbench_sit_at_the_top_of_modules():
-    left = {m: bare for m, bare in _unexplained().items() if m not in NOT_YET_CONVERTED}
+    left = _unexplained()
     assert not left, "move these to the module's top, or say `# lazy: <why>`:\n" + "\n".join(
         line for bare in left.values() for line in bare)
-
-
-def test_the_not_yet_converted_set_is_not_stale():
-    converted = NOT_YET_CONVERTED - set(_unexplained())
-    assert not converted, f"these now import at the top: drop them from the set: {converted}"
 
 
 def test_every_lazy_note_gives_a_reason():
