@@ -380,3 +380,27 @@ def test_screenshots_of_the_index_and_a_dataset_page(served, watched, tmp_path_f
         assert (folder / name).stat().st_size > 10_000
     with capsys.disabled():
         print(f"\nsite screenshots: {folder / 'index.png'} {folder / 'dataset.png'}")
+
+
+def test_a_standard_datasets_card_is_on_its_results_page(tmp_path):
+    """With runs on a standard dataset, its card (facts, histogram, the download line) is a
+    section of its results page, linked from the index; no separate card page is made."""
+    from offbench.data import catalog_entries
+
+    did = CARDS[0]
+    entry = catalog_entries()[did]
+    sha = entry["files"]["data.h5"]["sha256"]
+    runs, out = tmp_path / "runs", tmp_path / "lb"
+    for algo in ("dql", "diql"):
+        for seed in range(2):
+            make_run(runs, algo, seed, [10.0, 20.0 + seed], dataset_id=did, sha=sha)
+    build_leaderboards(runs, out, curves=False, reps=REPS)
+    site = Path(build_site(runs, out, reps=REPS, cards=CARDS)["site"])
+    page = (site / "datasets" / f"{slug(did)}.html").read_text()
+    card = page.split('<h2 id="dataset">The dataset</h2>', 1)[1]
+    assert html.escape(f"offbench download {did}", quote=True) in card
+    assert 'id="returns"' in card and 'href="#dataset"' in page
+    assert not (site / "cards" / f"{slug(did)}.html").exists()
+    assert (site / "cards" / f"{slug(CARDS[1])}.html").exists()  # no results: its own page
+    index = (site / "index.html").read_text()
+    assert f'href="datasets/{slug(did)}.html#dataset"' in index

@@ -7,7 +7,8 @@ rooted anywhere at or above ``site/``)::
     site/index.html                      cross-dataset summary, aggregate, dataset list
     site/datasets/<stem>.html            one dataset's table, Q error (grid worlds), curves,
                                          P(A beats B), every included run's config
-    site/cards/<stem>.html               dataset cards (a grid world's coverage map inline)
+    site/cards/<stem>.html               the card of a standard dataset with no results yet
+                                         (with results, the card is on its dataset page)
     site/assets/plotly.min.js  site.js  site.css                the only scripts
 
 Self-contained: no CDN and no network; plotly's offline bundle is copied once, from the
@@ -46,16 +47,15 @@ def _pages(index: RunIndex, out: Path, docs: list[dict[str, Any]], entries: dict
                            index_page.render(docs, entries, reps, seed), "", plots=True),
     }
     boards = {d["dataset"]["dataset_id"] for d in docs}
-    for doc in docs:
+    for doc in docs:  # a standard dataset's card is a section of its results page
         did = doc["dataset"]["dataset_id"]
-        card = cards.page_name(did) if did in entries else None
+        card = cards.build_card(did, entries[did], None, out) if did in entries else None
         body = dataset_page.render(doc, index, card, window, reps, seed,
                                    qerror_section.read_qerror(out, did))
         files[dataset_page.page_name(did)] = page(f"Leaderboard: {did}", body, "../",
                                                   plots=True)
-    for did in sorted(entries):
-        body = cards.build_card(did, entries[did],
-                                dataset_page.page_name(did) if did in boards else None, out)
+    for did in sorted(set(entries) - boards):  # no results yet: a page of its own
+        body = cards.build_card(did, entries[did], None, out)
         files[cards.page_name(did)] = page(f"Dataset: {did}", body, "../", plots=True)
     return files
 

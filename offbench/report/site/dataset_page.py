@@ -121,7 +121,7 @@ def header_items(doc: dict[str, Any], card: str | None) -> list[tuple[str, str]]
     for line in grid_lines(doc, None)[:1]:  # the facts; the pictures are on the card
         items.append(("grid world", esc(line.removeprefix("- "))))
     if card:
-        items.append(("dataset card", f'<a href="../{esc(card)}">{esc(ds["dataset_id"])}</a>'))
+        items.append(("dataset card", f'<a href="#dataset">{esc(ds["dataset_id"])}</a> (below)'))
     return items
 
 
@@ -215,8 +215,9 @@ def _pair_cell(found: dict, a: str, b: str) -> str:
 def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window: int,
            reps: int, seed: int, qerror: dict[str, Any] | None = None
            ) -> str:
-    """The page's body (its runs' configs at the end); ``qerror``: the grid world's
-    Q-error document, shown after the table."""
+    """The page's body (the dataset's card, then its runs' configs at the end); ``card``:
+    the card's body, for a standard dataset; ``qerror``: the grid world's Q-error
+    document, shown after the table."""
     did = doc["dataset"]["dataset_id"]
     unit = "normalized score" if doc["score"] == "normalized" else "return (no reference scores)"
     has_runs = index is not None and bool(index.algos(did))
@@ -242,6 +243,8 @@ def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window
         body.append("<p>The runs behind this table are not in the runs folder the site was "
                     "built from: no curves.</p>\n")
     body.append(_excluded(doc["excluded"]))
+    if card:
+        body.append(f'<h2 id="dataset">The dataset</h2>\n{card}')
     if index is not None and any(index.select(did, row["algo"]) for row in doc["rows"]):
         body.append(configs_section(index, did, [row["algo"] for row in doc["rows"]]))
     return "".join(body)

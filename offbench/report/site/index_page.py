@@ -111,7 +111,9 @@ def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
         size = sum(f.get("size", 0) for f in e.get("files", {}).values())
         board = (f'<a href="{esc(dataset_page.page_name(did))}">results</a>'
                  if did in boards else "-")
-        link = f'<a href="{esc(cards.page_name(did))}">{esc(did)}</a>'
+        card = (f"{dataset_page.page_name(did)}#dataset" if did in boards
+                else cards.page_name(did))
+        link = f'<a href="{esc(card)}">{esc(did)}</a>'
         steps, episodes = e.get("total_steps"), e.get("total_episodes")
         rows.append(f"<tr>{cell(link, did)}{cell(esc(e.get('env_id')), cls='text')}"
                     f"{cell(esc(quality(did)), cls='text')}{cell(str(steps), steps)}"
