@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from offbench.agents import get_algo, make_config
 from offbench.agents.batched import split_state, stack_states, stacked_agent
+from offbench.agents.nets import StackedLinear
 from offbench.cli import app
 from offbench.errors import OffbenchError
 from offbench.runs import load_checkpoint, read_json, read_jsonl, run_path
@@ -211,3 +212,22 @@ def test_only_a_class_that_says_so_itself_is_stacked():
 
     assert stackable(DQL) and not stackable(MyDQL) and not stackable(ToyAgent)
     assert plan_workers(2, 10, can_stack=stackable(MyDQL)) == (1, False)
+
+
+@pytest.mark.parametrize("rows,fan_in,fan_out", [(256, 256, 256), (7, 100, 147), (512, 64, 128)])
+def test_wide_stacked_layer_gives_autograd_bits_in_the_weight_layout(rows, fan_in, fan_out):
+    """The wide layer's own backward: the same bits as baddbmm's autograd backward, with
+    the weight gradient already contiguous (so accumulating it copies nothing)."""
+    torch.manual_seed(0)
+    layer = StackedLinear(3, fan_in, fan_out)
+    assert layer._direct_grad
+    x = torch.randn(3, rows, fan_in, requires_grad=True)
+    grad_out = torch.randn(3, rows, fan_out)
+    layer(x).backward(grad_out)
+    w = layer.weight.detach().clone().requires_grad_(True)
+    b = layer.bias.detach().clone().requires_grad_(True)
+    x2 = x.detach().clone().requires_grad_(True)
+    torch.baddbmm(b.unsqueeze(1), x2, w.transpose(1, 2)).backward(grad_out)
+    assert layer.weight.grad.is_contiguous()
+    for mine, theirs in ((layer.weight.grad, w.grad), (layer.bias.grad, b.grad), (x.grad, x2.grad)):
+        assert torch.equal(mine, theirs)

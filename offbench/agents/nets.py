@@ -17,6 +17,36 @@ import torch
 from torch import Tensor, nn
 from torch.optim import optimizer as _torch_optimizer
 
+# Both dims of a stacked weight at least this: its gradient is computed directly in the
+# weight's layout (see _WideLinear). Below it, MKL's small-matrix kernels sum in another
+# order for the transposed product, so those layers keep autograd's baddbmm backward.
+_DIRECT_GRAD_MIN = 64
+
+
+class _WideLinear(torch.autograd.Function):
+    """``baddbmm(bias, x, W^T)`` whose weight gradient arrives in W's own layout.
+
+    autograd's baddbmm backward computes ``x^T @ grad``, an ``(S, in, out)`` tensor that
+    is W's gradient transposed, and accumulating it into the ``(S, out, in)`` weight costs
+    a strided copy of the whole weight every step. ``grad^T @ x`` is that gradient
+    computed as ``(S, out, in)`` (what ``nn.Linear``'s backward does for one seed); for
+    layers of at least ``_DIRECT_GRAD_MIN`` in both dims it gives the same bits. The
+    input and bias gradients are autograd's own calls.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        x, weight = ctx.saved_tensors
+        need_x, need_w, need_b = ctx.needs_input_grad
+        return (torch.bmm(grad, weight) if need_x else None,
+                torch.bmm(grad.transpose(1, 2), x) if need_w else None,
+                grad.sum(1) if need_b else None)
+
 
 class StackedLinear(nn.Module):
     """S independent ``nn.Linear`` layers applied as one batched matmul."""
@@ -29,14 +59,20 @@ class StackedLinear(nn.Module):
         # nn.Linear's default init per slice (callers that need seed-exact init load it).
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
+        self._direct_grad = min(in_dim, out_dim) >= _DIRECT_GRAD_MIN
 
     def forward(self, x: Tensor) -> Tensor:
         """(S, B, in) -> (S, B, out)."""
         if self.weight.shape[1] == 1:
             # bmm with one output column takes another CPU kernel for S=1 than for S>1,
             # so a V head would depend on its stack size; nn.Linear's addmm per seed does not.
-            return torch.stack([torch.addmm(self.bias[i], x[i], self.weight[i].T)
-                                for i in range(x.shape[0])])
+            # unbind, not x[i]: its backward stacks the seeds' gradients once, where x[i]'s
+            # adds S zero-filled copies of the whole input (the same values).
+            return torch.stack([torch.addmm(b, xi, w.T) for b, xi, w in
+                                zip(self.bias.unbind(0), x.unbind(0), self.weight.unbind(0),
+                                    strict=True)])
+        if self._direct_grad and torch.is_grad_enabled() and self.weight.requires_grad:
+            return _WideLinear.apply(x, self.weight, self.bias)
         return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
 
 
