@@ -30,7 +30,7 @@ from offbench.data import load_dataset
 from offbench.envs.evaluate import env_id_of, env_kwargs_of, eval_seed, make_eval_env
 from offbench.envs.evaluate import evaluate as rollout
 from offbench.errors import InvalidInputError
-from offbench.train import DEFAULT_DATASET, DEFAULT_RUNS, parse_seeds, run_seeds
+from offbench.train import DEFAULT_DATASET, DEFAULT_RUNS, TrainRequest, parse_seeds, run_seeds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,9 +90,10 @@ def fit(algo: str, dataset: Any = DEFAULT_DATASET, seeds: int | str | Iterable[i
                        ("eval_episodes", eval_episodes), ("precision", precision)):
         if value is not None:
             overrides[key] = value
-    summaries = run_seeds(algo, dataset_id, _seed_list(seeds), out, overrides, resume=resume,
-                          overwrite=overwrite, quiet=quiet, workers=workers,
-                          stack_seeds=stack_seeds, logger=logger)
+    summaries = run_seeds(TrainRequest.build(
+        algo, dataset_id, _seed_list(seeds), out, overrides, resume=resume,
+        overwrite=overwrite, quiet=quiet, workers=workers, stack_seeds=stack_seeds,
+        logger=logger))
     return FitResult(algo, str(dataset_id), summaries)
 
 

@@ -174,14 +174,15 @@ def _damage(runs: Path, cls: str) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> tuple[Path, Path]:
     """(OFFBENCH_HOME with the grid dataset, a runs folder of 2 algorithms x 6 seeds)."""
-    from offbench.train import run_seeds
+    from offbench.train import TrainRequest, run_seeds
 
     root = tmp_path_factory.mktemp("bad-run-files")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("OFFBENCH_HOME", str(root / "home"))
         write_grid_dataset()
         for algo in ALGOS:
-            run_seeds(algo, GRID_DS, list(SEEDS), root / "runs", dict(SETTINGS), quiet=True)
+            run_seeds(TrainRequest.build(algo, GRID_DS, SEEDS, root / "runs", dict(SETTINGS),
+                                         quiet=True))
     return root / "home", root / "runs"
 
 

@@ -14,7 +14,7 @@ from offbench.agents.batched import split_state, stack_states, stacked_agent
 from offbench.cli import app
 from offbench.errors import OffbenchError
 from offbench.runs import load_checkpoint, read_json, read_jsonl, run_path
-from offbench.train import run_seeds, seeds
+from offbench.train import TrainRequest, run_seeds, seeds
 from offbench.train.loop import train, train_stacked
 from offbench.train.seeds import plan_workers
 from tests._agent_fixtures import ToyAgent, cartpole_dataset, install_cartpole, tiny_batch_source
@@ -132,15 +132,16 @@ def test_interrupted_stacked_run_resumes_like_an_uninterrupted_one(algo, cartpol
 def test_seeds_at_different_checkpoints_resume_in_groups(tmp_path):
     dataset_id = install_cartpole(steps=1500)
     over = {k: v for k, v in SMALL.items() if not k.startswith("rnd")}
-    run_seeds("dql", dataset_id, [0, 1, 2], tmp_path / "ref", over, quiet=True,
-              workers=1, stack_seeds=True)
+    run_seeds(TrainRequest.build("dql", dataset_id, [0, 1, 2], tmp_path / "ref", over,
+                                 quiet=True, workers=1, stack_seeds=True))
     out = tmp_path / "mixed"
     # seed 0 complete, seed 1 stopped at its checkpoint at update 30, seed 2 never started
-    run_seeds("dql", dataset_id, [0], out, over, quiet=True, workers=1)
-    run_seeds("dql", dataset_id, [1], out, {**over, "num_updates": 30}, quiet=True, workers=1)
+    run_seeds(TrainRequest.build("dql", dataset_id, [0], out, over, quiet=True, workers=1))
+    run_seeds(TrainRequest.build("dql", dataset_id, [1], out, {**over, "num_updates": 30},
+                                 quiet=True, workers=1))
     (run_path(out, dataset_id, "dql", 1) / "summary.json").unlink()
-    got = run_seeds("dql", dataset_id, [0, 1, 2], out, over, resume=True, quiet=True,
-                    workers=1, stack_seeds=True)
+    got = run_seeds(TrainRequest.build("dql", dataset_id, [0, 1, 2], out, over, resume=True,
+                                       quiet=True, workers=1, stack_seeds=True))
     assert [s["seed"] for s in got] == [0, 1, 2]
     assert got[1]["resumed_from"] == 30 and got[2]["resumed_from"] is None
     for s in (0, 1, 2):
@@ -151,10 +152,10 @@ def test_seeds_at_different_checkpoints_resume_in_groups(tmp_path):
 def test_worker_processes_write_the_same_runs(tmp_path):
     dataset_id = install_cartpole(steps=1500)
     over = {k: v for k, v in SMALL.items() if not k.startswith("rnd")}
-    one = run_seeds("cql", dataset_id, [0, 1, 2], tmp_path / "one", over, quiet=True,
-                    workers=1, stack_seeds=False)
-    two = run_seeds("cql", dataset_id, [0, 1, 2], tmp_path / "two", over, quiet=True,
-                    workers=2, stack_seeds=True)
+    one = run_seeds(TrainRequest.build("cql", dataset_id, [0, 1, 2], tmp_path / "one", over,
+                                       quiet=True, workers=1, stack_seeds=False))
+    two = run_seeds(TrainRequest.build("cql", dataset_id, [0, 1, 2], tmp_path / "two", over,
+                                       quiet=True, workers=2, stack_seeds=True))
     assert [s["seed"] for s in two] == [0, 1, 2]
     assert [s["stacked_seeds"] for s in one] == [1, 1, 1]
     assert [s["final_return"] for s in one] == [s["final_return"] for s in two]
@@ -182,8 +183,9 @@ def test_external_agent_trains_one_seed_at_a_time(cartpole, tmp_path):
     with pytest.raises(ValueError, match="cannot stack 2 seeds"):
         train_stacked(ToyAgent, cartpole, cfgs, [tmp_path / "a", tmp_path / "b"], quiet=True)
     # what run_seeds does with it: one plain run per seed
-    got = run_seeds("tests._agent_fixtures:ToyAgent", install_cartpole(steps=1500), [0, 1],
-                    tmp_path, {"num_updates": 20, "eval_every": 10}, quiet=True, workers=1)
+    got = run_seeds(TrainRequest.build(
+        "tests._agent_fixtures:ToyAgent", install_cartpole(steps=1500), [0, 1], tmp_path,
+        {"num_updates": 20, "eval_every": 10}, quiet=True, workers=1))
     assert [s["stacked_seeds"] for s in got] == [1, 1]
 
 

@@ -115,13 +115,13 @@ def _protocol(root, algo, seed=0):
 
 
 def test_run_missing_trains_with_the_compared_runs_protocol(tmp_path):
-    from offbench.train import run_seeds
+    from offbench.train import TrainRequest, run_seeds
 
     write_grid_dataset()
     root = tmp_path / "runs"
-    run_seeds("dql", GRID_DS, [0], root, {"num_updates": 40, "eval_every": 20,
-                                          "eval_episodes": 1, "hidden": "16",
-                                          "batch_size": "16"}, quiet=True)
+    run_seeds(TrainRequest.build("dql", GRID_DS, [0], root, {
+        "num_updates": 40, "eval_every": 20, "eval_episodes": 1, "hidden": "16",
+        "batch_size": "16"}, quiet=True))
     args = ["compare", "--algos", "dql,bc", "--dataset", GRID_DS, "--runs", root,
             "--run-missing", *TINY]
     # a flag that would make bc's runs differ from dql's is refused before training
@@ -156,17 +156,21 @@ def test_qerror_steps_beside_runs_of_another_length_is_refused(tmp_path):
 
 def test_ensure_runs_never_reuses_a_run_of_another_protocol(tmp_path):
     from offbench.data import load_dataset
-    from offbench.train import RunProtocol, ensure_runs
+    from offbench.train import RunProtocol, TrainRequest, ensure_runs
 
     write_grid_dataset()
     root = tmp_path / "runs"
     opts = {"hidden": "16", "batch_size": "16"}
+
+    def request(protocol: RunProtocol) -> TrainRequest:
+        return TrainRequest.build("dql", GRID_DS, [0], root, opts, protocol=protocol,
+                                  resume=True, quiet=True)
+
     short = RunProtocol(num_updates=20, eval_every=20, eval_episodes=1)
-    ensure_runs("dql", load_dataset(GRID_DS), [0], root, opts, protocol=short)
+    ensure_runs(request(short), load_dataset(GRID_DS))
     longer = RunProtocol(num_updates=40, eval_every=20, eval_episodes=1)
     with pytest.raises(BadProtocolError, match="num_updates = 20, this command asks for 40"):
-        ensure_runs("dql", load_dataset(GRID_DS), [0], root, opts, protocol=longer)
+        ensure_runs(request(longer), load_dataset(GRID_DS))
     # allowed to mix: the complete run is kept as it is
-    [path] = ensure_runs("dql", load_dataset(GRID_DS), [0], root, opts, protocol=longer,
-                         allow_mixed=True)
+    [path] = ensure_runs(request(longer), load_dataset(GRID_DS), allow_mixed=True)
     assert json.loads((path / "summary.json").read_text())["num_updates"] == 20

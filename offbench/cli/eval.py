@@ -28,7 +28,7 @@ from offbench.runs import (
     resume_point,
     run_path,
 )
-from offbench.train import DEFAULT_DATASET, parse_seeds, run_seeds
+from offbench.train import DEFAULT_DATASET, TrainRequest, parse_seeds, run_seeds
 from offbench.train.protocol import RunProtocol
 
 _DEFAULTS = RunProtocol()
@@ -149,10 +149,11 @@ def eval_cmd(
             overrides[key] = value
     seed_list = parse_seeds(seeds)
     stack = _on_off("--stack-seeds", stack_seeds)
+    request = TrainRequest.build(algo, dataset, seed_list, out, overrides, resume=resume,
+                                 overwrite=overwrite, quiet=quiet or json_out,
+                                 workers=workers, stack_seeds=stack, logger=logger)
     try:
-        summaries = run_seeds(algo, dataset, seed_list, out, overrides, resume=resume,
-                              overwrite=overwrite, quiet=quiet or json_out, workers=workers,
-                              stack_seeds=stack, logger=logger)
+        summaries = run_seeds(request)
     except KeyboardInterrupt:
         again = ["--algo", algo, "--dataset", dataset, "--seeds", seeds, "--out", out,
                  *_given(steps=steps, eval_every=eval_every, eval_episodes=eval_episodes,

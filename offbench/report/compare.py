@@ -26,7 +26,7 @@ from offbench.report.folders import check_can_train
 from offbench.report.protocols import check_like_for_like, existing_runs, planned_protocol
 from offbench.report.runs_index import Run, RunIndex, algo_folder, scan_runs
 from offbench.runs import missing_seeds
-from offbench.train import ensure_runs, options_for
+from offbench.train import TrainRequest, ensure_runs, options_for
 
 
 def check_algos(algos: list[str]) -> None:
@@ -180,11 +180,11 @@ def run_missing(
         check_can_train(runs_dir, todo, "compare --run-missing")
         protocol = planned_protocol(existing_runs(runs_dir, dataset, algos), overrides, did,
                                     allow_mixed, "compare --run-missing")
-        plans.append((dataset, protocol))
-    for dataset, protocol in plans:
-        for algo in algos:
-            ensure_runs(algo, dataset, seeds, runs_dir, per_algo[algo], quiet,
-                        protocol=protocol, allow_mixed=allow_mixed)
+        plans += [(TrainRequest.build(algo, did, seeds, runs_dir, per_algo[algo],
+                                      protocol=protocol, resume=True, quiet=quiet), dataset)
+                  for algo in algos]
+    for request, dataset in plans:
+        ensure_runs(request, dataset, allow_mixed=allow_mixed)
 
 
 def render_markdown(doc: dict[str, Any]) -> str:

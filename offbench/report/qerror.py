@@ -23,6 +23,7 @@ committed runs folder is read, never trained into. Only algorithms whose spec sa
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +63,7 @@ from offbench.runs import (
     missing_seeds,
     run_path,
 )
-from offbench.train import DEFAULT_RUNS, ensure_runs, options_for
+from offbench.train import DEFAULT_RUNS, TrainRequest, ensure_runs, options_for
 
 # The built-in algorithms with Q-values, as their specs say (dql, cql, iql, diql).
 DEFAULT_ALGOS = tuple(name for name in builtin_names() if spec(name).has_q_values)
@@ -283,14 +284,15 @@ def damaged_runs(runs_dir: Path, dataset, algos: list[str], seeds: list[int]
     return [e for e in index.excluded if e.damaged and e.path in wanted]
 
 
-def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path, options: dict[str, Any],
-               train: bool, quiet: bool, refs_at, protocol=None, allow_mixed: bool = False
+def score_algo(algo: str, dataset, seeds: list[int], runs_dir: Path,
+               request: TrainRequest | None, refs_at, allow_mixed: bool = False
                ) -> tuple[list[dict[str, Any]], list[Path], list[Excluded]]:
     """(Q errors, run folders) of the seeds scored, and the runs whose checkpoint is
-    damaged (left out, as a damaged run file is)."""
-    if train:
-        paths = ensure_runs(algo, dataset, seeds, runs_dir, options, quiet,
-                            need_checkpoint=True, protocol=protocol, allow_mixed=allow_mixed)
+    damaged (left out, as a damaged run file is). ``request``: how the missing ones train
+    (``None``: nothing trains)."""
+    if request is not None:
+        paths = ensure_runs(dataclasses.replace(request, seeds=tuple(seeds)), dataset,
+                            need_checkpoint=True, allow_mixed=allow_mixed)
     else:
         paths = _existing_runs(algo, dataset, seeds, runs_dir)
     results, kept, excluded = [], [], []
@@ -367,10 +369,13 @@ def run_qerror(
     excluded = damaged_runs(runs_dir, dataset, algos, seeds)
     protocol = plan_runs(algos, dataset, seeds, runs_dir, dict(overrides or {}), train,
                          allow_mixed)
+    requests = {a: TrainRequest.build(a, dataset.id, seeds, runs_dir, per_algo[a],
+                                      protocol=protocol, resume=True, quiet=quiet)
+                if train else None for a in algos}
     rows, diffs, policies, gammas = _score_all(
         algos, dataset, seeds, runs_dir, excluded,
-        lambda algo, mine: score_algo(algo, dataset, mine, runs_dir, per_algo[algo], train,
-                                      quiet, refs_at, protocol, allow_mixed))
+        lambda algo, mine: score_algo(algo, dataset, mine, runs_dir, requests[algo], refs_at,
+                                      allow_mixed))
     if not rows:
         raise DamagedDataError(
             f"every run qerror would score is damaged, e.g. {excluded[0].path}: "

@@ -37,7 +37,7 @@ from offbench.runs import (
     run_path,
     write_run_files,
 )
-from offbench.train import RunProtocol, run_seeds
+from offbench.train import RunProtocol, TrainRequest, run_seeds
 
 # A test hook (never set in use): "kill:<cell key>:<marker file>" makes the worker running
 # that cell SIGKILL itself at its first progress report, once (the marker remembers),
@@ -126,9 +126,10 @@ def run_cell(task: Task, report: Callable[[dict[str, Any]], None] | None = None)
         for seed, files in task.files.items():
             _unpack(cell.path(tmp, seed), files)
         reporter = _snapshots(task, tmp, _faulty(cell, report))
-        summaries = run_seeds(cell.algo, cell.dataset, list(cell.seeds), cell.root(tmp),
-                              dict(cell.settings), resume=True, quiet=True, workers=1,
-                              report=reporter, logger=task.logger)
+        request = TrainRequest.build(cell.algo, cell.dataset, cell.seeds, cell.root(tmp),
+                                     dict(cell.settings), resume=True, quiet=True, workers=1,
+                                     logger=task.logger)
+        summaries = run_seeds(request, report=reporter)
         files = {seed: _pack(cell.path(tmp, seed)) for seed in cell.seeds}
     for s in summaries:
         s.pop("run_dir", None)  # a temp path, gone now

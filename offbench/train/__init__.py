@@ -12,6 +12,7 @@ from offbench.runs import MAX_SEEDS
 from offbench.train.ensure import ensure_runs, options_for
 from offbench.train.loop import train, train_stacked
 from offbench.train.protocol import RunProtocol, check_seed_count
+from offbench.train.request import TrainRequest
 from offbench.train.seeds import run_seeds
 
 # The embedded default dataset of `offbench eval` (a small standard CartPole dataset
@@ -21,8 +22,8 @@ DEFAULT_DATASET = "offbench/cartpole/dqlrnd-v0"
 # told otherwise (the committed leaderboards/ is only ever named explicitly).
 DEFAULT_RUNS = "runs"
 
-__all__ = ["DEFAULT_DATASET", "DEFAULT_RUNS", "RunProtocol", "ensure_runs", "options_for", "parse_seeds",
-           "run_seeds", "train", "train_stacked"]
+__all__ = ["DEFAULT_DATASET", "DEFAULT_RUNS", "RunProtocol", "TrainRequest", "ensure_runs",
+           "options_for", "parse_seeds", "run_seeds", "train", "train_stacked"]
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -15,6 +15,7 @@ from offbench.agents import config_class, config_options, get_algo
 from offbench.errors import InvalidInputError
 from offbench.runs import check_reusable, damage, missing_seeds, run_path
 from offbench.train.protocol import RunProtocol
+from offbench.train.request import TrainRequest
 from offbench.train.seeds import run_seeds
 
 
@@ -33,25 +34,24 @@ def options_for(algos: list[str], overrides: dict[str, Any]) -> dict[str, dict[s
     return {a: {k: v for k, v in overrides.items() if k in names[a]} for a in algos}
 
 
-def ensure_runs(algo: str, dataset, seeds: list[int], runs_dir: str | Path,
-                overrides: dict[str, Any], quiet: bool = True,
-                need_checkpoint: bool = False, protocol=None,
+def ensure_runs(request: TrainRequest, dataset, need_checkpoint: bool = False,
                 allow_mixed: bool = False) -> list[Path]:
-    """Run folders of ``algo`` x ``seeds`` on ``dataset``, training only the missing ones.
+    """Run folders of ``request``'s algorithm x seeds on ``dataset`` (loaded; its id is the
+    request's), training only the missing ones, as ``request`` asks.
 
-    Missing runs train with ``protocol`` (a ``RunProtocol``; default: the protocol keys of
-    ``overrides`` over the defaults). A complete run is never retrained, even without its
-    checkpoint (committed runs have none); ``need_checkpoint`` makes that an error, and
-    with ``protocol`` a complete run of another protocol is one too (never silently
-    reused), unless ``allow_mixed``.
+    A complete run is never retrained, even without its checkpoint (committed runs have
+    none); ``need_checkpoint`` makes that an error, and a complete run of another
+    protocol than the request's is one too (never silently reused), unless
+    ``allow_mixed``.
     """
-    paths = {s: run_path(runs_dir, dataset.id, algo, s) for s in seeds}
-    todo = missing_seeds(algo, dataset.id, seeds, runs_dir)
+    algo, runs_dir = request.algo, request.runs_dir
+    paths = {s: run_path(runs_dir, dataset.id, algo, s) for s in request.seeds}
+    todo = missing_seeds(algo, dataset.id, list(request.seeds), runs_dir)
     for seed, p in paths.items():
         # a damaged complete run is left as it is: the report reading it lists it excluded
         if seed not in todo and damage(p) is None:
-            check_reusable(p, dataset, None if allow_mixed else protocol, need_checkpoint)
+            check_reusable(p, dataset, None if allow_mixed else request.protocol,
+                           need_checkpoint)
     if todo:
-        run_seeds(algo, dataset.id, todo, runs_dir, overrides, protocol=protocol, resume=True,
-                  quiet=quiet)
-    return [paths[s] for s in seeds]
+        run_seeds(dataclasses.replace(request, seeds=tuple(todo)))
+    return [paths[s] for s in request.seeds]

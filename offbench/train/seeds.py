@@ -26,15 +26,10 @@ from offbench import data, engine, runs
 from offbench.agents import spec
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import progress
-from offbench.train.loggers import resolve_loggers
 from offbench.train.loop import check_trainable, skip_dynamo_import, train_stacked
 from offbench.train.precision import check_supported
-from offbench.train.protocol import (
-    RunProtocol,
-    check_memory,
-    check_seed_count,
-    resolve_options,
-)
+from offbench.train.protocol import RunProtocol, check_memory
+from offbench.train.request import TrainRequest
 
 # Below this many seed-updates a second core saves less than a forked worker's start-up
 # (~0.3 s: it inherits the imports and the dataset), so small runs stay in one process.
@@ -337,51 +332,37 @@ def _standings(job: _Job, seeds: list[int], resume: bool, overwrite: bool
     return starts, done
 
 
-def run_seeds(
-    algo: str,
-    dataset_id: str,
-    seeds: list[int],
-    out: str | Path = "runs",
-    overrides: dict[str, Any] | None = None,
-    *,
-    protocol: RunProtocol | None = None,
-    resume: bool = False,
-    overwrite: bool = False,
-    quiet: bool = False,
-    workers: int | None = None,
-    stack_seeds: bool | None = None,
-    report: progress.Reporter | None = None,
-    logger: Any = None,
-) -> list[dict[str, Any]]:
-    """``offbench eval``: one run per seed of ``algo`` on ``dataset_id`` under ``out``.
+def run_seeds(request: TrainRequest, report: progress.Reporter | None = None
+              ) -> list[dict[str, Any]]:
+    """``offbench eval``: one run per seed of ``request`` (its options checked when it was
+    built, :meth:`TrainRequest.build`).
 
-    ``overrides`` may hold the protocol's keys (``num_updates``, ``eval_every``, ...) when
-    no ``protocol`` is given. Everything a user can get wrong (algo, options, bounds, out,
-    dataset, a folder in use) is checked before the first update. Returns each seed's
-    summary with ``run_dir``; a plain rerun keeps complete runs (``already_complete``).
+    The rest a user can get wrong (precision on this device, out, dataset, memory, a
+    folder in use) is checked here before the first update. Returns each seed's summary
+    with ``run_dir``; a plain rerun keeps complete runs (``already_complete``).
     ``report``: progress events of a one-process plan go there instead of a display
-    (``offbench sweep`` forwards them from its workers to its own view). ``logger``:
-    logger names (or a comma list, or classes) besides the always-on JSONL, e.g.
-    ``"tensorboard"`` (:mod:`offbench.train.loggers`); each worker writes its own seeds'.
+    (``offbench sweep`` forwards them from its workers to its own view). Each worker
+    writes its own seeds' logs, for every logger of the request.
     """
-    check_seed_count(seeds)
-    loggers = resolve_loggers(logger)
-    protocol, config = resolve_options(algo, overrides, protocol)
+    protocol, config, out = request.protocol, request.config, request.runs_dir
     check_supported(protocol.precision, getattr(config, "device", "cpu"))
     runs.ensure_writable(out)
     # looked up on the module at each call: a sweep worker caches datasets there
+    dataset_id = request.dataset_id
     dataset = data.load_dataset(dataset_id, download=dataset_id in data.catalog_entries())
     check_trainable(dataset)
-    job = _Job(algo, dataset, config, protocol, out, False, resume, {}, loggers)
+    seeds, workers, stack_seeds = list(request.seeds), request.workers, request.stack_seeds
+    job = _Job(request.algo, dataset, config, protocol, out, False, request.resume, {},
+               request.loggers)
     _check_memory(job, len(seeds), workers, stack_seeds)
     with runs.locked([job.path(s) for s in seeds]):
-        starts, done = _standings(job, seeds, resume, overwrite)
+        starts, done = _standings(job, seeds, request.resume, request.overwrite)
         if starts:
             shares = _plan(job, starts, workers, stack_seeds)
             job.cuts = {(p.seed, p.stop): None for sh in shares for p in sh
                         if p.stop < protocol.num_updates}
-            done.update({s["seed"]: s for s in _train_shares(job, shares, starts, quiet,
-                                                             report)})
+            done.update({s["seed"]: s for s in _train_shares(job, shares, starts,
+                                                             request.quiet, report)})
     return [done[s] for s in seeds]
 
 
