@@ -249,7 +249,7 @@ def test_leaderboard_build_lists_bad_runs_and_builds_the_rest(board, tmp_path, c
 def test_compare_lists_bad_runs_and_compares_the_rest(board, cls):
     expected = _damage(board, cls)
     proc = run_subprocess("compare", "--algos", ",".join(ALGOS), "--runs", board,
-                          "--dataset", GRID_DS)
+                          "--datasets", GRID_DS)
     good = _good_seeds(expected)
     _assert_reported(proc, expected, ["P(A > B)", *(f"│ {a} │ {len(s)} │" for a, s in
                                                     good.items())])
@@ -259,7 +259,7 @@ def test_compare_lists_bad_runs_and_compares_the_rest(board, cls):
 def test_qerror_lists_bad_runs_and_scores_the_rest(board, tmp_path, cls):
     expected = _damage(board, cls)
     out = tmp_path / "q"
-    proc = run_subprocess("qerror", "--algo", ",".join(ALGOS), "--seeds", "0-5", "--runs",
+    proc = run_subprocess("qerror", "--algos", ",".join(ALGOS), "--seeds", "0-5", "--runs",
                           board, "--out", out, "--dataset", GRID_DS, "--no-train",
                           "--no-figure", "--no-maps")
     _assert_reported(proc, expected, ["Q error on"])

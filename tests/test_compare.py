@@ -77,7 +77,7 @@ def test_unknown_algorithms_are_one_clear_error(runs):
 
 def test_cli_table_json_and_markdown(runs):
     res = runner.invoke(app, ["compare", "--algos", "dql,diql", "--runs", str(runs),
-                              "--dataset", DS])
+                              "--datasets", DS])
     # two runs of the board are left out (unfinished, other data): listed, and exit 1
     assert res.exit_code == 1, res.output
     assert "P(A > B)" in res.output and "0.24" in res.output and "excluded" in res.output
@@ -95,7 +95,7 @@ def test_cli_run_missing_trains_then_compares(tmp_path):
     """A method named by module:Class (as an external one is) is trained and compared."""
     write_grid_dataset()
     root = tmp_path / "runs"
-    args = ["compare", "--algos", "offbench.agents.dql:DQL,bc", "--dataset", GRID_DS, "--runs", str(root),
+    args = ["compare", "--algos", "offbench.agents.dql:DQL,bc", "--datasets", GRID_DS, "--runs", str(root),
             "--run-missing", "--seeds", "0-1", "--steps", "20", "--eval-every", "20",
             "--eval-episodes", "1", "--set", "hidden=16", "--set", "batch_size=16", "--json"]
     res = runner.invoke(app, args)

@@ -122,7 +122,7 @@ def test_run_missing_trains_with_the_compared_runs_protocol(tmp_path):
     run_seeds(TrainRequest.build("dql", GRID_DS, [0], root, {
         "num_updates": 40, "eval_every": 20, "eval_episodes": 1, "hidden": "16",
         "batch_size": "16"}, quiet=True))
-    args = ["compare", "--algos", "dql,bc", "--dataset", GRID_DS, "--runs", root,
+    args = ["compare", "--algos", "dql,bc", "--datasets", GRID_DS, "--runs", root,
             "--run-missing", *TINY]
     # a flag that would make bc's runs differ from dql's is refused before training
     proc = run_subprocess(*args, "--steps", "60")
@@ -137,7 +137,7 @@ def test_run_missing_trains_with_the_compared_runs_protocol(tmp_path):
 def test_qerror_steps_beside_runs_of_another_length_is_refused(tmp_path):
     write_grid_dataset()
     root, out = tmp_path / "runs", tmp_path / "tables"
-    common = ["qerror", "--algo", "dql", "--dataset", GRID_DS, "--runs", root, "--out", out,
+    common = ["qerror", "--algos", "dql", "--dataset", GRID_DS, "--runs", root, "--out", out,
               "--no-figure", "--no-maps", *TINY]
     proc = run_subprocess(*common, "--steps", "20", "--eval-every", "20", "--eval-episodes", "1")
     assert proc.returncode == 0, proc.stderr
@@ -147,7 +147,7 @@ def test_qerror_steps_beside_runs_of_another_length_is_refused(tmp_path):
     one_line_failure(proc, "(dql seed 0) have 20 updates, --steps asks for 60 updates")
     assert ckpt.stat().st_mtime_ns == stamp  # neither reused as if 60 nor retrained
     # without --steps the existing runs decide, and a missing algorithm trains to match
-    proc = run_subprocess(*common, "--algo", "cql", "--json")  # --algo repeats: dql, cql
+    proc = run_subprocess(*common, "--algos", "cql", "--json")  # --algos repeats: dql, cql
     assert proc.returncode == 0, proc.stderr
     assert {r["algo"]: r["num_updates"] for r in json.loads(proc.stdout)["rows"]} == {
         "dql": [20], "cql": [20]}

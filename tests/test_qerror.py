@@ -113,7 +113,7 @@ def test_qerror_refuses_what_it_cannot_score(tmp_path):
 
 def test_cli_qerror_json(tmp_path):
     write_grid_dataset()
-    args = ["qerror", "--algo", "dql", "--seeds", "0", "--dataset", GRID_DS, "--steps", "30",
+    args = ["qerror", "--algos", "dql", "--seeds", "0", "--dataset", GRID_DS, "--steps", "30",
             "--eval-every", "30", "--eval-episodes", "1", "--set", "hidden=16",
             "--set", "batch_size=16", "--runs", str(tmp_path / "r"), "--out", str(tmp_path / "o"),
             "--no-figure"]
@@ -123,7 +123,7 @@ def test_cli_qerror_json(tmp_path):
     assert doc["rows"][0]["algo"] == "dql" and np.isfinite(doc["rows"][0]["total"]["mean"])
     res = runner.invoke(app, args)
     assert res.exit_code == 0 and "Q error on" in res.output
-    res = runner.invoke(app, ["qerror", "--algo", "bc", "--dataset", GRID_DS])
+    res = runner.invoke(app, ["qerror", "--algos", "bc", "--dataset", GRID_DS])
     assert res.exit_code == 2 and "has no Q-values" in res.output
 
 
@@ -135,9 +135,9 @@ def test_cli_qerror_bad_inputs_are_one_line_and_exit_2(tmp_path):
     other = write_hand_built("test/hand/cart-v0", env_id="CartPole-v1")
     r, o = str(tmp_path / "r"), str(tmp_path / "o")
     cases = [
-        (["--algo", "nosuchalgo", "--dataset", GRID_DS], "nosuchalgo"),
-        (["--algo", "dql", "--dataset", other], "not a grid world"),
-        (["--algo", "dql", "--dataset", GRID_DS, "--no-train"], "no complete run of dql"),
+        (["--algos", "nosuchalgo", "--dataset", GRID_DS], "nosuchalgo"),
+        (["--algos", "dql", "--dataset", other], "not a grid world"),
+        (["--algos", "dql", "--dataset", GRID_DS, "--no-train"], "no complete run of dql"),
     ]
     for args, pattern in cases:
         res = runner.invoke(app, ["qerror", *args, "--seeds", "0", "--runs", r, "--out", o])

@@ -38,19 +38,19 @@ def runs(tmp_path):
     ("mypkg.agents:New,mypkg.agents.New", "names mypkg.agents:New and mypkg.agents.New twice"),
 ])
 def test_compare_refuses_an_algorithm_named_twice(runs, algos, named):
-    one_line_error(run("compare", "--algos", algos, "--runs", str(runs), "--dataset", DS), named)
+    one_line_error(run("compare", "--algos", algos, "--runs", str(runs), "--datasets", DS), named)
     # --run-missing would train it twice: refused before anything is trained
-    one_line_error(run("compare", "--algos", algos, "--runs", str(runs), "--dataset", DS,
+    one_line_error(run("compare", "--algos", algos, "--runs", str(runs), "--datasets", DS,
                        "--run-missing"), "twice")
     assert not list(runs.glob("*/mypkg*"))
 
 
 def test_compare_run_missing_needs_a_dataset_and_the_help_says_so(runs):
     one_line_error(run("compare", "--algos", "dql,cql", "--runs", str(runs), "--run-missing"),
-                   "--run-missing needs --dataset: name the dataset(s) to train on, e.g. "
-                   "--dataset offbench/cartpole/dqlrnd-v0")
+                   "--run-missing needs --datasets: name the dataset(s) to train on, e.g. "
+                   "--datasets offbench/cartpole/dqlrnd-v0")
     text = " ".join(run("compare", "--help").output.split())
-    assert "(needs --dataset: the datasets to train on)" in text.replace("│ ", "").replace(
+    assert "(needs --datasets: the datasets to train on)" in text.replace("│ ", "").replace(
         " │", "")
 
 

@@ -90,7 +90,7 @@ def test_run_missing_never_trains_into_the_committed_runs(clone):
     cwd, before = clone
     write_grid_dataset()
     proc = _cli(cwd, "compare", "--algos", "dql,bc", "--runs", "leaderboards/runs",
-                "--run-missing", "--dataset", GRID_DS, *TINY)
+                "--run-missing", "--datasets", GRID_DS, *TINY)
     one_line_failure(proc, "would train dql seed 0 and more into leaderboards/runs, inside "
                            "the committed leaderboard")
     assert _snapshot(cwd / "leaderboards") == before
@@ -99,7 +99,7 @@ def test_run_missing_never_trains_into_the_committed_runs(clone):
 def test_qerror_works_on_a_fresh_clone_and_writes_nothing_committed(clone):
     cwd, before = clone
     write_grid_dataset()
-    proc = _cli(cwd, "qerror", "--algo", "dql", "--dataset", GRID_DS, "--no-figure",
+    proc = _cli(cwd, "qerror", "--algos", "dql", "--dataset", GRID_DS, "--no-figure",
                 "--no-maps", *TINY)
     assert proc.returncode == 0, proc.stderr
     assert (run_path(cwd / "runs", GRID_DS, "dql", 0) / "checkpoint.pt").exists()
@@ -119,13 +119,13 @@ def test_qerror_on_committed_runs_says_why_and_never_suggests_deleting_them(clon
     before = _snapshot(cwd / "leaderboards")
     base = ["qerror", "--dataset", GRID_DS, "--runs", "leaderboards/runs", "--no-figure",
             "--no-maps", *TINY]
-    proc = _cli(cwd, *base, "--algo", "dql")  # tables would default into the committed folder
+    proc = _cli(cwd, *base, "--algos", "dql")  # tables would default into the committed folder
     one_line_failure(proc, "--out defaults to leaderboards/runs/leaderboard")
-    proc = _cli(cwd, *base, "--algo", "dql", "--out", "mine")
+    proc = _cli(cwd, *base, "--algos", "dql", "--out", "mine")
     one_line_failure(proc, "committed runs")
     text = proc.stdout + proc.stderr
     assert "keep no checkpoint.pt" in text and "drop --runs" in text and "delete" not in text
-    proc = _cli(cwd, *base, "--algo", "cql", "--out", "mine")
+    proc = _cli(cwd, *base, "--algos", "cql", "--out", "mine")
     one_line_failure(proc, "would train cql seed 0 into leaderboards/runs")
     assert _snapshot(cwd / "leaderboards") == before
 

@@ -43,7 +43,7 @@ def tree_hash(root: Path) -> str:
     (("--algo", NEW, "--seeds", "7"), "--seeds: 7 is not among the seeds of"),
     (("--algo", NEW, "--set", "num_updates=5"), "--set num_updates: the protocol file fixes"),
     (("--algo", NEW, "--set", "lrr=1"), "--set lrr: not an option of"),
-    (("--algo", NEW, "--updates", "0"), "--updates must be a positive integer"),
+    (("--algo", NEW, "--steps", "0"), "--steps must be a positive integer"),
     (("--algo", NEW, "--out", str(COMMITTED / "mine")), "is inside the committed leaderboard"),
 ])
 def test_submit_mistakes_are_one_line_before_anything_is_written(tmp_path, args, pattern):
@@ -208,7 +208,7 @@ def test_a_pip_installed_plugin_is_submitted_beside_the_committed_baselines(tmp_
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the venv alone
     proc = subprocess.run(
         [str(python), "-m", "offbench.cli", "submit", "--algo", "ddqn", "--protocol",
-         str(PROTOCOL), "--datasets", f"{CART},{GRIDW}", "--seeds", "0-1", "--updates", "50",
+         str(PROTOCOL), "--datasets", f"{CART},{GRIDW}", "--seeds", "0-1", "--steps", "50",
          "--set", "double_weight=0.5", "--out", str(out), "--quiet"],
         capture_output=True, text=True, timeout=900, env=env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr

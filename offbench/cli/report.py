@@ -37,7 +37,7 @@ app.add_typer(leaderboard_app, name="leaderboard")
 
 
 def _split(values: list[str] | None) -> list[str]:
-    """`--algo a,b --algo c` -> [a, b, c] (order kept, duplicates dropped)."""
+    """`--algos a,b --algos c` -> [a, b, c] (order kept, duplicates dropped)."""
     names = [x.strip() for v in values or [] for x in v.split(",") if x.strip()]
     return list(dict.fromkeys(names))
 
@@ -66,9 +66,9 @@ def _pm(mean: float | None, std: float | None, nd: int = 2) -> str:
 def build_cmd(
     runs: Annotated[str, typer.Option("--runs", help=RUNS_HELP)] = DEFAULT_RUNS,
     out: Annotated[str | None, typer.Option("--out", help=OUT_HELP)] = None,
-    dataset: Annotated[list[str] | None, typer.Option(
-        "--dataset", help="Rebuild only this dataset's files (repeatable); the README "
-        "summary is always rebuilt.")] = None,
+    datasets: Annotated[list[str] | None, typer.Option(
+        "--datasets", help="Rebuild only these datasets' files (comma-separated ids, or "
+        "repeatable); the README summary is always rebuilt.")] = None,
     window: Annotated[int, typer.Option("--window", help="Evaluations in the curves' centred "
                                         "moving average (it shrinks at both ends, so a "
                                         "curve ends at the final evaluation).")] = 5,
@@ -92,7 +92,7 @@ def build_cmd(
     `offbench leaderboard build --runs leaderboards/runs --out my-board`
     (the committed runs, your tables elsewhere).
     """
-    result = build_leaderboards(runs, out, datasets=dataset, window=window, reps=reps,
+    result = build_leaderboards(runs, out, datasets=_split(datasets) or None, window=window, reps=reps,
                                 curves=not no_curves, allow_mixed=allow_mixed)
     if not no_site:
         result["site"] = build_site(runs, result["out"], window=window, reps=reps)
@@ -194,13 +194,13 @@ def serve_cmd(
 def compare_cmd(
     algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms, e.g. "
                                        "diql,iql or mypkg.mod:MyAgent,diql (every pair, in this order).")],
-    dataset: Annotated[list[str] | None, typer.Option(
-        "--dataset", help="Dataset id (repeatable; default: every dataset with runs; "
-        "required with --run-missing).")] = None,
+    datasets: Annotated[list[str] | None, typer.Option(
+        "--datasets", help="Dataset ids (comma-separated, or repeatable; default: every "
+        "dataset with runs; required with --run-missing).")] = None,
     runs: Annotated[str, typer.Option("--runs", help=RUNS_HELP)] = DEFAULT_RUNS,
     run_missing: Annotated[bool, typer.Option(
         "--run-missing", help="Train missing algorithm x dataset x seed runs first, with the "
-        "protocol of the runs they are compared with (needs --dataset: the datasets to "
+        "protocol of the runs they are compared with (needs --datasets: the datasets to "
         "train on).")] = False,
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds for --run-missing: 0-4, 0,2,5.")] = "0-4",
     steps: Annotated[int | None, typer.Option("--steps", help="Updates per run for "
@@ -221,17 +221,18 @@ def compare_cmd(
     Runs of different protocols on one dataset are refused unless
     --allow-mixed.
 
-    Example: `offbench compare --algos diql,iql,dql --dataset
+    Example: `offbench compare --algos diql,iql,dql --datasets
     offbench/cartpole/dqlrnd-v0` (your runs in runs/); add
     `--runs leaderboards/runs` to compare the committed runs.
     """
     # Not _split: a repeated name is refused (check_algos), not silently dropped.
     names = [x.strip() for x in algos.split(",") if x.strip()]
+    dataset_ids = _split(datasets) or None
     if run_missing:
-        train_missing(runs, names, dataset or [], parse_seeds(seeds),
+        train_missing(runs, names, dataset_ids or [], parse_seeds(seeds),
                       _overrides(set_, steps, eval_every, eval_episodes), quiet=json_out,
                       allow_mixed=allow_mixed)
-    doc = compare(runs, names, dataset, allow_mixed=allow_mixed)
+    doc = compare(runs, names, dataset_ids, allow_mixed=allow_mixed)
     excluded = [e for d in doc["datasets"] for e in d["excluded"]]
     if json_out:
         print_json(doc)
@@ -276,13 +277,13 @@ def _print_compare(doc: dict) -> None:
                       f"{p['p_a_beats_b']:.2f}")
     if doc["missing"]:
         console.print(f"[yellow]no runs of {', '.join(doc['missing'])}[/]; pass --run-missing "
-                      "with --dataset to train them")
+                      "with --datasets to train them")
 
 
 @app.command("qerror")
 def qerror_cmd(
-    algo: Annotated[list[str] | None, typer.Option(
-        "--algo", help="Algorithm(s), repeatable or comma-separated (default: dql, cql, "
+    algos: Annotated[list[str] | None, typer.Option(
+        "--algos", help="Algorithm(s), repeatable or comma-separated (default: dql, cql, "
         "iql, diql).")] = None,
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds: 0-4, 0,2,5.")] = "0-4",
     dataset: Annotated[str, typer.Option("--dataset", help="A grid-world dataset id.")] = GRID_DATASET,
@@ -316,11 +317,11 @@ def qerror_cmd(
     protocol of the runs already there; a --steps or --eval-every that
     differs from them is refused, not answered with the old runs.
 
-    Example: `offbench qerror --algo dql,cql,iql,diql --seeds 0-4
+    Example: `offbench qerror --algos dql,cql,iql,diql --seeds 0-4
     --dataset offbench/gridworld/partial-v1` (trains into runs/, tables
     into runs/leaderboard/).
     """
-    names = _split(algo) or list(DEFAULT_ALGOS)
+    names = _split(algos) or list(DEFAULT_ALGOS)
     doc = run_qerror(names, parse_seeds(seeds), dataset_id=dataset, runs_dir=runs, out=out,
                      overrides=_overrides(set_, steps, eval_every, eval_episodes),
                      figure=not no_figure, maps=not no_maps, train=not no_train,

@@ -34,9 +34,9 @@ def submit_cmd(
                                             "runs/submit/ALGO).")] = None,
     protocol: Annotated[str, typer.Option("--protocol", help="The protocol file whose runs "
                                           "are the baselines.")] = COMMITTED,
-    updates: Annotated[int | None, typer.Option("--updates", help="Train this many updates "
-                                                "instead of the protocol's: a quick look, "
-                                                "labelled not like for like.")] = None,
+    steps: Annotated[int | None, typer.Option("--steps", help="Train this many updates "
+                                              "instead of the protocol's: a quick look, "
+                                              "labelled not like for like.")] = None,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="key=value: one of the method's own options (repeatable); the "
         "protocol fixes the run's budget and evaluation.")] = None,
@@ -58,7 +58,7 @@ def submit_cmd(
     if workers is not None and workers < 1:
         fail("--workers must be 1 or more")
     sub = plan_submission(algo, protocol, out, _csv(datasets),
-                          parse_seeds(seeds) if seeds else None, updates, parse_sets(set_ or []))
+                          parse_seeds(seeds) if seeds else None, steps, parse_sets(set_ or []))
     states = driver.plan(list(sub.cells), sub.runs)
     plan = _estimate(states, sub.runs, _slots("local", workers),
                      [{**r.summary, **r.protocol} for r in sub.baselines.runs])

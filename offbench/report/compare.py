@@ -170,8 +170,8 @@ def run_missing(
     (flags in ``overrides`` on top: one that would differ from them is refused)."""
     check_algos(algos)
     if not datasets:
-        raise InvalidInputError("--run-missing needs --dataset: name the dataset(s) to train "
-                                "on, e.g. --dataset offbench/cartpole/dqlrnd-v0 (repeatable)")
+        raise InvalidInputError("--run-missing needs --datasets: name the dataset(s) to train "
+                                "on, e.g. --datasets offbench/cartpole/dqlrnd-v0")
     per_algo = options_for(algos, overrides)
     plans = []
     for did in datasets:  # every check first: nothing trains if one dataset is refused

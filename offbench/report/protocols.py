@@ -20,8 +20,8 @@ from offbench.train.protocol import RunProtocol
 KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "dataset_sha256")
 # The flag a user would pass to change each field (for the refusals' fixes).
 # How each command narrows the runs it reads, for the refusals' fixes.
-SELECT = {"compare": "compare fewer --algos", "leaderboard build": "pick --dataset",
-          "qerror": "pick --algo and --seeds", "compare --run-missing": "compare fewer --algos"}
+SELECT = {"compare": "compare fewer --algos", "leaderboard build": "pick --datasets",
+          "qerror": "pick --algos and --seeds", "compare --run-missing": "compare fewer --algos"}
 FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
          "eval_episodes": "--eval-episodes", "precision": "--set precision"}
 

@@ -186,7 +186,7 @@ def check_q_learners(algos: list[str]) -> None:
         if not spec(algo).has_q_values:
             raise InvalidInputError(
                 f"qerror cannot score {algo}: it has no Q-values (its outputs are not action "
-                f"values); pick Q-learners, e.g. --algo {','.join(DEFAULT_ALGOS)}"
+                f"values); pick Q-learners, e.g. --algos {','.join(DEFAULT_ALGOS)}"
             )
 
 
@@ -353,7 +353,7 @@ def run_qerror(
     and runs that are not like for like fail before any training.
     """
     if not algos or not seeds:
-        raise InvalidInputError("qerror needs at least one --algo and one seed")
+        raise InvalidInputError("qerror needs at least one algorithm (--algos) and one seed")
     check_q_learners(algos)
     runs_dir, out = Path(runs_dir), check_writable(tables_folder(runs_dir, out), keep=[runs_dir])
     per_algo = options_for(algos, dict(overrides or {}))

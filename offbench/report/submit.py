@@ -138,7 +138,7 @@ def _own_options(algo: str, sets: dict[str, Any]) -> dict[str, Any]:
         if key in fixed:
             raise InvalidInputError(
                 f"--set {key}: the protocol file fixes {key} for every method, so the row "
-                "stays like for like; drop it (--updates N trains a quick look, labelled "
+                "stays like for like; drop it (--steps N trains a quick look, labelled "
                 "not like for like)")
         if key not in known:
             raise InvalidInputError(f"--set {key}: not an option of {algo}."
@@ -150,7 +150,7 @@ def _budget(updates: int | None) -> dict[str, int]:
     if updates is None:
         return {}
     if isinstance(updates, bool) or updates <= 0:
-        raise InvalidInputError(f"--updates must be a positive integer, got {updates}")
+        raise InvalidInputError(f"--steps must be a positive integer, got {updates}")
     return {"num_updates": updates}
 
 
@@ -187,7 +187,7 @@ def check_like_baselines(sub: Submission, index: RunIndex) -> None:
             raise BadProtocolError(
                 f"submit refuses {cell.dataset}: {found}; the row would not be like for "
                 f"like; retrain the baselines under {sub.protocol.path} first (or pass "
-                "--updates N for a quick look, labelled not like for like)")
+                "--steps N for a quick look, labelled not like for like)")
 
 
 def copy_baselines(sub: Submission, index: RunIndex) -> int:

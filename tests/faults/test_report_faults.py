@@ -84,7 +84,7 @@ def test_leaderboard_window_is_bounded(tmp_path, window):
 
 
 def test_qerror_seed_range_is_bounded(tmp_path):
-    one_line_error(run("qerror", "--algo", "dql", "--seeds", "0-100000", "--runs",
+    one_line_error(run("qerror", "--algos", "dql", "--seeds", "0-100000", "--runs",
                        str(tmp_path / "r"), "--out", str(tmp_path / "o")), "seeds")
     assert not (tmp_path / "r").exists() and not (tmp_path / "o").exists()
 
@@ -142,7 +142,7 @@ def test_qerror_unwritable_out_fails_before_training(tmp_path):
     from tests._report_fixtures import write_grid_dataset
 
     did, _ = write_grid_dataset()
-    res = run("qerror", "--algo", "dql", "--seeds", "0", "--dataset", did, "--steps", "10",
+    res = run("qerror", "--algos", "dql", "--seeds", "0", "--dataset", did, "--steps", "10",
               "--runs", str(tmp_path / "r"), "--out", str(_a_file(tmp_path) / "o"))
     one_line_error(res, "not-a-folder")
     assert not (tmp_path / "r").exists(), "trained although the tables could not be written"
@@ -211,7 +211,7 @@ def test_read_only_destination_is_one_line(tmp_path, read_only_mount, command):
     if command == "leaderboard":
         args = ["leaderboard", "build", "--runs", runs, "--out", read_only_mount / "lb"]
     else:
-        args = ["qerror", "--algo", "dql", "--seeds", "0", "--runs", tmp_path / "r2",
+        args = ["qerror", "--algos", "dql", "--seeds", "0", "--runs", tmp_path / "r2",
                 "--out", read_only_mount / "lb"]
     one_line_failure(run_subprocess(*args), "Read-only file system")
     assert not (tmp_path / "r2").exists()  # qerror refused before training
