@@ -40,3 +40,19 @@ def test_compare_datasets_takes_a_comma_list_or_repeats(tmp_path):
     one = json.loads(run("compare", "--algos", "dql,diql", "--runs", str(runs), "--json",
                          "--datasets", DS2).stdout)
     assert [d["dataset_id"] for d in one["datasets"]] == [DS2]
+
+
+def test_every_protocol_setting_has_one_flag_and_fixes_spell_it():
+    import dataclasses
+
+    from offbench.flags import FLAGS, flag_for
+    from offbench.runs import spelled
+    from offbench.train import RunProtocol
+
+    assert set(FLAGS) == {f.name for f in dataclasses.fields(RunProtocol)}
+    assert spelled("num_updates", 300) == "--steps 300"
+    assert spelled("log_every", 50) == "--set log_every=50"
+    assert spelled("hidden", (64, 64)) == "--set hidden=64,64"
+    # a command without --precision (compare --run-missing, qerror) asks for it with --set
+    assert flag_for("precision") == "--precision"
+    assert flag_for("precision", ("--steps",)) == "--set precision"

@@ -1,8 +1,8 @@
 """The architecture rules, checked on the source: layers point one way, no import cycles,
 functions fit on a screen.
 
-Layers: engine -> data -> collect/agents/envs -> runs -> train -> sweep -> report -> cli. ``errors``, ``fs`` and
-``_version`` sit below everything; the top-level package (the public API) above all but
+Layers: engine -> data -> collect/agents/envs -> runs -> train -> sweep -> report -> cli. ``errors``, ``fs``,
+``flags`` and ``_version`` sit below everything; the top-level package (the public API) above all but
 the CLI. Every import counts, including the lazy ones inside functions: a cycle through a
 function-level import is still a cycle.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "offbench"
-RANK = {"errors": 0, "fs": 0, "_version": 0, "engine": 0.5, "data": 1, "collect": 2,
+RANK = {"errors": 0, "fs": 0, "flags": 0, "_version": 0, "engine": 0.5, "data": 1, "collect": 2,
         "agents": 2, "envs": 2, "runs": 2.5, "train": 3, "sweep": 3.5, "ope": 3.7, "report": 4,
         "": 5, "api": 5, "cli": 6}
 MAX_FUNCTION_LINES = 80

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
+from offbench.flags import own_flag
 
 
 def option(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
@@ -184,11 +185,6 @@ def _bounds_text(f: dataclasses.Field, default: Any) -> str | None:
     return _requirement(meta, integer=isinstance(default, int) and not isinstance(default, bool))
 
 
-# Fields the CLI sets through flags of their own: errors name the flag the user typed.
-_FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
-          "eval_episodes": "--eval-episodes"}
-
-
 def _num(x: float) -> str:
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
@@ -235,7 +231,7 @@ def _is_int(x: Any) -> bool:
 def _checked(f: dataclasses.Field, value: Any) -> Any:
     """``value`` of field ``f`` in its canonical type, or one line saying what is wrong."""
     meta, default = f.metadata, _default(f)
-    shown = _FLAGS.get(f.name, f.name)
+    shown = own_flag(f.name) or f.name  # a flag of its own: the one the user typed
 
     def bad(requirement: str) -> InvalidInputError:
         # A width list shows as typed (hidden=''), not as the tuple it was parsed into.

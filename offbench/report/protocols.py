@@ -14,16 +14,17 @@ from pathlib import Path
 from typing import Any
 
 from offbench.errors import BadProtocolError
+from offbench.flags import flag_for
 from offbench.report.runs_index import Run, algo_folder, scan_runs
+from offbench.runs import COMPARED
 from offbench.train.protocol import RunProtocol
 
 KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "dataset_sha256")
-# The flag a user would pass to change each field (for the refusals' fixes).
 # How each command narrows the runs it reads, for the refusals' fixes.
 SELECT = {"compare": "compare fewer --algos", "leaderboard build": "pick --datasets",
           "qerror": "pick --algos and --seeds", "compare --run-missing": "compare fewer --algos"}
-FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
-         "eval_episodes": "--eval-episodes", "precision": "--set precision"}
+# The protocol flags of compare --run-missing and qerror (precision: --set precision).
+COMMAND_FLAGS = ("--steps", "--eval-every", "--eval-episodes")
 
 
 def protocol_of(run: Run) -> dict[str, Any]:
@@ -129,14 +130,15 @@ def planned_protocol(existing: list[Run], overrides: dict[str, Any], where: str,
     if not existing or mixed(existing):
         return asked
     ref = protocol_of(existing[0])
-    theirs = {k: ref[k] for k in FLAGS if ref[k] is not None}
+    theirs = {k: ref[k] for k in COMPARED if ref[k] is not None}
     plan = dataclasses.replace(asked, **{k: v for k, v in theirs.items() if k not in given})
     clash = [k for k in theirs if k in given and getattr(plan, k) != theirs[k]]
     if clash and not allow_mixed:
         k = clash[0]
+        flag = flag_for(k, COMMAND_FLAGS)
         raise BadProtocolError(
-            f"{command} on {where}: the runs there ({who(existing)}) have {_word(k, theirs[k])}, {FLAGS[k]} asks for "
-            f"{_word(k, getattr(plan, k))}; drop {FLAGS[k]} to match them, pass another "
+            f"{command} on {where}: the runs there ({who(existing)}) have {_word(k, theirs[k])}, {flag} asks for "
+            f"{_word(k, getattr(plan, k))}; drop {flag} to match them, pass another "
             "--runs folder for the new protocol, or --allow-mixed"
         )
     return plan

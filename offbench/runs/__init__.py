@@ -60,7 +60,7 @@ from offbench.runs.reuse import (
     standing,
 )
 from offbench.runs.schema import RunFileError, RunIds, check_run, damage, folder_files, folder_seed
-from offbench.runs.settings import COMPARED, FLAGS, MAX_SEEDS, PROTOCOL_KEYS, TEXT_FLAGS, spelled
+from offbench.runs.settings import COMPARED, MAX_SEEDS, PROTOCOL_KEYS, spelled
 from offbench.runs.store import (
     ARCHIVE_SUFFIX,
     INDEX,
@@ -92,7 +92,6 @@ __all__ = [
     "COMPARED",
     "CONFIG",
     "EVALS",
-    "FLAGS",
     "History",
     "INDEX",
     "IndexEntry",
@@ -111,7 +110,6 @@ __all__ = [
     "SUMMARY",
     "StoredRun",
     "TB_DIR",
-    "TEXT_FLAGS",
     "append_jsonl",
     "archive_members",
     "archive_paths",

@@ -1,5 +1,5 @@
 """The run protocol's fields as a run records them: which ones make two runs the same
-run, which a score depends on, and the flag that asks for each.
+run, which a score depends on, and how a fix spells each (flags: :mod:`offbench.flags`).
 
 The settings themselves (``RunProtocol``, its bounds and defaults) are training's; a run
 folder only records them, and these names are what reuse and resume compare. Kept free
@@ -10,23 +10,19 @@ from __future__ import annotations
 
 from typing import Any
 
+from offbench.flags import own_flag
+
 # More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
 MAX_SEEDS = 1000
 # The protocol fields config.json records (num_updates aside, a resume may extend it).
 PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision")
 # The protocol fields a score depends on (log_every only thins the metrics log).
 COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision")
-# The flag of each integer protocol field, and of each text one.
-FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
-         "eval_episodes": "--eval-episodes", "log_every": "--set log_every"}
-TEXT_FLAGS = {"precision": "--precision"}
 
 
 def spelled(name: str, value: Any) -> str:
     """The flags that ask for ``name = value``: ``--eval-every 100``, ``--precision bf16``,
     ``--set hidden=64,64`` (a protocol field's own flag, else an agent option)."""
     text = ",".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
-    flag = FLAGS.get(name) or TEXT_FLAGS.get(name)
-    if flag is None or flag.startswith("--set "):
-        return f"--set {name}={text}"
-    return f"{flag} {text}"
+    flag = own_flag(name)
+    return f"--set {name}={text}" if flag is None else f"{flag} {text}"

@@ -14,8 +14,9 @@ from offbench import fs
 from offbench.agents import get_algo, make_config
 from offbench.agents.config import MAX_EVAL_EPISODES, option, validate
 from offbench.errors import InvalidInputError
+from offbench.flags import flag_for
 from offbench.runs.files import METRICS
-from offbench.runs.settings import FLAGS, MAX_SEEDS, TEXT_FLAGS
+from offbench.runs.settings import MAX_SEEDS
 from offbench.train.precision import check_precision
 
 
@@ -53,15 +54,17 @@ class RunProtocol:
                 f"seed={seed} cannot be set as an option: each run's seed comes from --seeds "
                 f"(seeds= in Python, seeds in a protocol file); drop it and pass --seeds {seed}")
         agent, mine, text = {}, {}, {}
+        kinds = {f.name: type(f.default) for f in dataclasses.fields(cls)}
         for key, value in (overrides or {}).items():
-            target = mine if key in FLAGS else text if key in TEXT_FLAGS else agent
+            kind = kinds.get(key)
+            target = mine if kind is int else text if kind is str else agent
             target[key] = value
         try:
             parsed = {k: int(v) for k, v in mine.items()}
         except (TypeError, ValueError):
             key = next(k for k, v in mine.items() if not str(v).strip().lstrip("-").isdigit())
             raise InvalidInputError(
-                f"{FLAGS[key]} must be a positive integer, got {mine[key]!r}") from None
+                f"{flag_for(key)} must be a positive integer, got {mine[key]!r}") from None
         return cls(**parsed, **{k: str(v).strip() for k, v in text.items()}), agent
 
     @classmethod
