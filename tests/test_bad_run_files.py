@@ -174,14 +174,15 @@ def _damage(runs: Path, cls: str) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> tuple[Path, Path]:
     """(OFFBENCH_HOME with the grid dataset, a runs folder of 2 algorithms x 6 seeds)."""
-    from offbench.train import run_seeds
+    from offbench.train import TrainRequest, run_seeds
 
     root = tmp_path_factory.mktemp("bad-run-files")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("OFFBENCH_HOME", str(root / "home"))
         write_grid_dataset()
         for algo in ALGOS:
-            run_seeds(algo, GRID_DS, list(SEEDS), root / "runs", dict(SETTINGS), quiet=True)
+            run_seeds(TrainRequest.build(algo, GRID_DS, SEEDS, root / "runs", dict(SETTINGS),
+                                         quiet=True))
     return root / "home", root / "runs"
 
 
@@ -248,7 +249,7 @@ def test_leaderboard_build_lists_bad_runs_and_builds_the_rest(board, tmp_path, c
 def test_compare_lists_bad_runs_and_compares_the_rest(board, cls):
     expected = _damage(board, cls)
     proc = run_subprocess("compare", "--algos", ",".join(ALGOS), "--runs", board,
-                          "--dataset", GRID_DS)
+                          "--datasets", GRID_DS)
     good = _good_seeds(expected)
     _assert_reported(proc, expected, ["P(A > B)", *(f"│ {a} │ {len(s)} │" for a, s in
                                                     good.items())])
@@ -258,7 +259,7 @@ def test_compare_lists_bad_runs_and_compares_the_rest(board, cls):
 def test_qerror_lists_bad_runs_and_scores_the_rest(board, tmp_path, cls):
     expected = _damage(board, cls)
     out = tmp_path / "q"
-    proc = run_subprocess("qerror", "--algo", ",".join(ALGOS), "--seeds", "0-5", "--runs",
+    proc = run_subprocess("qerror", "--algos", ",".join(ALGOS), "--seeds", "0-5", "--runs",
                           board, "--out", out, "--dataset", GRID_DS, "--no-train",
                           "--no-figure", "--no-maps")
     _assert_reported(proc, expected, ["Q error on"])
