@@ -133,6 +133,7 @@ def test_rerun_of_complete_runs_shows_them_and_an_unfinished_one_names_resume(da
     one_line_error(run(*args, "--set", "lr=1e-3"), "already holds a run with other options")
 
 
+@pytest.mark.slow
 def test_sigint_of_a_two_worker_eval_names_the_resume_command_that_finishes_it(dataset_id,
                                                                                tmp_path):
     """A real SIGINT after both workers checkpointed; the printed command completes the

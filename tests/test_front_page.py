@@ -301,6 +301,7 @@ OVERFLOW = """() => {
 
 
 @pytest.mark.parametrize("width", [400, 1400])
+@pytest.mark.slow
 def test_nothing_overflows_the_viewport(board, open_page, width):
     site = board / "site"
     pages = ["index.html", f"datasets/{slug('test/alpha/expert-v0')}.html",

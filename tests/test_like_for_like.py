@@ -30,6 +30,7 @@ def test_seed_ranges_use_the_seeds_syntax():
     assert seed_ranges([3]) == "3" and seed_ranges([]) == ""
 
 
+@pytest.mark.slow
 def test_compare_refuses_3000_beside_10000_updates_naming_the_runs(tmp_path):
     root = tmp_path / "runs"
     _runs(root, "dql", range(5), 10, eval_every=1000)  # 10 evaluations: 10,000 updates
@@ -134,6 +135,7 @@ def test_run_missing_trains_with_the_compared_runs_protocol(tmp_path):
     assert json.loads(proc.stdout)["datasets"][0]["mixed_protocols"] is None
 
 
+@pytest.mark.slow
 def test_qerror_steps_beside_runs_of_another_length_is_refused(tmp_path):
     write_grid_dataset()
     root, out = tmp_path / "runs", tmp_path / "tables"

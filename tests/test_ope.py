@@ -72,6 +72,7 @@ def test_policy_evaluation_of_the_optimal_policy_is_v_star():
     assert v_up[env.start_state] == pytest.approx(-1 / (1 - GAMMA))
 
 
+@pytest.mark.slow
 def test_fqe_recovers_v_pi_on_full_coverage_data():
     env = GridWorldEnv(gamma=GAMMA)
     pairs = [(s, a) for s in env.decision_states() for a in range(4)]
@@ -83,6 +84,7 @@ def test_fqe_recovers_v_pi_on_full_coverage_data():
     assert est.details["config"]["updates"] == 3000  # the protocol is recorded
 
 
+@pytest.mark.slow
 def test_fqe_fails_where_the_policy_leaves_narrow_data():
     env = GridWorldEnv(gamma=GAMMA)
     path = optimal_path(env)

@@ -8,6 +8,8 @@ import json
 import shutil
 from pathlib import Path
 
+import pytest
+
 from offbench.report.compare import compare
 from offbench.report.leaderboard import build_leaderboards, slug
 from offbench.report.packing import pack_runs
@@ -30,6 +32,7 @@ def _archives(runs: Path) -> dict[str, bytes]:
         INDEX: (runs / INDEX).read_bytes()}
 
 
+@pytest.mark.slow
 def test_pack_is_deterministic_and_leaves_only_incomplete_runs(tmp_path):
     make_board(tmp_path / "a")
     make_board(tmp_path / "b")  # the same runs, written later: other mtimes and inodes
@@ -121,6 +124,7 @@ def test_a_run_both_archived_and_a_folder_is_refused(tmp_path):
     assert _archives(runs) == before and (runs / slug(DS) / "dql" / "seed0").is_dir()
 
 
+@pytest.mark.slow
 def test_pack_refuses_checkpoints_and_stray_files_unless_told(tmp_path):
     runs = tmp_path / "runs"
     d = make_run(runs, "dql", 0, [10.0, 20.0])

@@ -37,6 +37,7 @@ def _losses(out, dataset_id):
 
 
 @needs_bf16
+@pytest.mark.slow
 def test_bf16_trains_and_config_records_the_precision(dataset_id, tmp_path):
     fp32, bf16 = tmp_path / "fp32", tmp_path / "bf16"
     for out, extra in ((fp32, []), (bf16, ["--precision", "bf16"])):
@@ -68,6 +69,7 @@ def test_unknown_precision_is_one_line(dataset_id, tmp_path):
 
 
 @needs_bf16
+@pytest.mark.slow
 def test_resume_with_another_precision_is_refused(dataset_id, tmp_path):
     out = tmp_path / "runs"
     assert _eval(dataset_id, out).returncode == 0

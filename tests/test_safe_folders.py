@@ -108,6 +108,7 @@ def test_qerror_works_on_a_fresh_clone_and_writes_nothing_committed(clone):
     assert _snapshot(cwd / "leaderboards") == before
 
 
+@pytest.mark.slow
 def test_qerror_on_committed_runs_says_why_and_never_suggests_deleting_them(clone):
     from offbench.data import load_dataset
 
@@ -130,6 +131,7 @@ def test_qerror_on_committed_runs_says_why_and_never_suggests_deleting_them(clon
     assert _snapshot(cwd / "leaderboards") == before
 
 
+@pytest.mark.slow
 def test_help_defaults_and_examples_are_safe_to_paste():
     for command in (["leaderboard", "build"], ["compare"], ["qerror"]):
         text = " ".join(run_subprocess(*command, "--help", env={"COLUMNS": "200"}).stdout.split())

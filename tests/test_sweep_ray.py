@@ -43,6 +43,7 @@ def _logs(runs: Path) -> dict[str, bytes]:
             for name in ("evals.jsonl", "metrics.jsonl") for p in runs.glob(f"*/*/*/{name}")}
 
 
+@pytest.mark.slow
 def test_ray_gives_the_local_bytes_and_a_rerun_runs_no_cell(tmp_path, ray_instance, reference,
                                                             monkeypatch):
     path = _protocol(tmp_path)
@@ -91,6 +92,7 @@ def test_missing_ray_is_the_pip_line(tmp_path, monkeypatch):
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.slow
 def test_an_address_with_no_cluster_is_one_line(tmp_path):
     """A fresh process (no Ray initialized): Ray Client to a port nobody listens on."""
     import socket

@@ -72,6 +72,7 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("algo", ["dql", "diql"])
+@pytest.mark.slow
 def test_a_seed_cut_between_workers_equals_the_one_worker_run(algo, tmp_path):
     """3 seeds x 200 updates on 2 workers: seed 1 is cut at update 100 (its head in the
     parent, its tail in the worker); every file equals the one-process run's."""

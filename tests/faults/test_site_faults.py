@@ -234,6 +234,7 @@ eval_episodes = 2
 """
 
 
+@pytest.mark.slow
 def test_sweep_table_step_into_a_users_folder_refuses_before_any_cell(tmp_path):
     mine = _users_folder(tmp_path / "mine")
     (mine / "protocol.toml").write_text(TABLES_PROTOCOL)
