@@ -8,9 +8,11 @@ committed runs) beside the user's ``runs/``; commands run as real processes from
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
+from offbench.errors import OffbenchError
 from offbench.report.folders import MARKER, committed_root, mark_committed, tables_folder
 from offbench.report.leaderboard import slug
 from offbench.runs import run_path
@@ -152,3 +154,18 @@ def test_the_marker_protects_every_folder_below_it(tmp_path):
     assert tables_folder(board / "runs", board) == board  # named: asked for
     with pytest.raises(Exception, match="inside the committed leaderboard"):
         tables_folder(board / "runs", None)
+
+
+def test_a_marker_appearing_while_the_folder_is_checked_is_not_foreign(tmp_path, monkeypatch):
+    """Two builds into one new folder: the other one's marker can land between the
+    "is it marked?" check and the listing; it must not read as the user's file."""
+    from offbench.report import folders
+
+    (tmp_path / folders.OWNED).write_text(folders.OWNED_TEXT)
+    real = Path.is_file
+    monkeypatch.setattr(Path, "is_file",
+                        lambda p: False if p.name == folders.OWNED else real(p))
+    folders.check_owned(tmp_path)  # no refusal
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(OffbenchError, match=r"holds files offbench did not write \(notes.txt\)"):
+        folders.check_owned(tmp_path)

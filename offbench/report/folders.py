@@ -108,9 +108,10 @@ def check_owned(out: str | Path, keep: Iterable[str | Path] = (), flag: str = "-
     if not out.is_dir() or (out / OWNED).is_file() or (out / MARKER).is_file():
         return  # missing: made here; a file: check_writable names it
     kept = {os.path.realpath(p) for p in keep}
-    # the marker's own temp file: another build is marking this folder right now
+    # the marker or its temp file: another build is marking this folder right now (the
+    # marker may appear between the check above and this listing)
     foreign = sorted(e.name for e in os.scandir(out) if os.path.realpath(e.path) not in kept
-                     and not e.name.startswith(f".{OWNED}."))
+                     and e.name != OWNED and not e.name.startswith(f".{OWNED}."))
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise InvalidInputError(
