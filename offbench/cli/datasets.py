@@ -11,7 +11,14 @@ from rich.text import Text
 
 from offbench.cli import app
 from offbench.cli._common import console, fail, fitted_table, print_json
-from offbench.data import catalog_entries, dataset_rows, load_dataset, not_installed, store
+from offbench.data import (
+    catalog_entries,
+    dataset_rows,
+    load_dataset,
+    measures,
+    not_installed,
+    store,
+)
 from offbench.data.ids import parse_id
 from offbench.data.minari_io import export_to_minari, minari_root
 
@@ -82,11 +89,12 @@ def _info(did: str) -> dict:
             "files": manifest["files"],
             "metadata": manifest.get("metadata", {}),
             **ds.episode_summary(),
+            **_measures(did, ds, manifest["files"][store.DATA_FILE]["sha256"]),
         }
     entry = catalog_entries().get(did)
     if entry is not None:
         # Described from the catalog, not downloaded: info never changes the store.
-        return {**entry, "id": did, "installed": False,
+        return {**entry, **measures.standard_fields(did, entry), "id": did, "installed": False,
                 "status": f"not installed; `offbench download {did}` installs it"}
     ds = load_dataset(did, download=False)  # a local Minari dataset, or a did-you-mean error
     return {
@@ -97,7 +105,17 @@ def _info(did: str) -> dict:
         "total_steps": len(ds),
         "total_episodes": ds.num_episodes,
         **ds.episode_summary(),
+        **measures.dataset_fields(ds),
     }
+
+
+def _measures(did: str, ds, sha256: str) -> dict:
+    """TQ and SACo: the catalog's for the standard bytes, else measured on this copy."""
+    entry = catalog_entries().get(did)
+    listed = (entry or {}).get("files", {}).get(store.DATA_FILE, {}).get("sha256")
+    if entry is not None and listed == sha256:
+        return measures.standard_fields(did, entry)
+    return measures.dataset_fields(ds)
 
 
 def _info_table(did: str, info: dict) -> Table:
@@ -122,6 +140,8 @@ def _info_table(did: str, info: dict) -> Table:
         add(f"{name} size", f"{f['size']:,} bytes")
         add(f"{name} sha256", f["sha256"])
     for k, v in _return_rows(info):
+        add(k, v)
+    for k, v in _measure_rows(info):
         add(k, v)
     add("ref_min_score", _ref(meta, "min"))
     add("ref_max_score", _ref(meta, "max"))
@@ -154,6 +174,22 @@ def _return_rows(info: dict) -> list[tuple[str, str]]:
     if info["fragment_episodes"]:
         rows.append(("fragments", f"{info['fragment_episodes']:,} episodes end before "
                      "termination or the time limit (samples, not whole trajectories)"))
+    return rows
+
+
+def _measure_rows(info: dict) -> list[tuple[str, str]]:
+    """TQ and SACo with what they are relative to, or why there is none."""
+    detail = info.get("measures") if isinstance(info.get("measures"), dict) else {}
+    tq, saco = info.get("tq"), info.get("saco")
+    rows = [("TQ", f"{tq:.3f} (mean return, 0 = ref min, 1 = ref max)" if tq is not None
+             else f"none: {detail.get('tq_note') or detail.get('note') or 'not recorded'}")]
+    if saco is not None:
+        rows.append(("SACo", f"{saco:.3f} ({detail.get('unique_pairs')} unique (state, action) "
+                             f"pairs / {detail.get('reference_unique_pairs')} in "
+                             f"{detail.get('saco_reference')}; {detail.get('counting')})"))
+    else:
+        rows.append(("SACo", "none: " + str(detail.get("saco_note") or detail.get("note")
+                                           or "not recorded")))
     return rows
 
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from offbench.data import catalog, hdf5, store
-from offbench.errors import OffbenchError
+from offbench.data import catalog, measures
+from offbench.data.local import load_local as load_data
 from offbench.report import gridmaps
 from offbench.report.leaderboard import COVERAGE_SUFFIX, quality
 from offbench.report.qerror import dataset_refs
@@ -32,23 +32,6 @@ GAMMA = 0.99  # the coverage map does not depend on it; the exact references nee
 
 def page_name(dataset_id: str) -> str:
     return f"cards/{dataset_folder(dataset_id)}.html"
-
-
-def load_data(dataset_id: str, entry: dict[str, Any]):
-    """(Dataset, where it was read) from the bundled mirror if its bytes match the
-    catalog's sha256, else from the local store; (None, why not) otherwise. Nothing is
-    downloaded or installed: a card is built from what is on this machine."""
-    info = entry.get("files", {}).get(store.DATA_FILE, {})
-    path = catalog.bundled_mirror() / str(info.get("path", ""))
-    try:
-        if info.get("path") and path.is_file() and store.sha256_file(path) == info.get("sha256"):
-            arrays, meta, obs, act = hdf5.read_checked(path, where=str(info["path"]))
-            return store.dataset_from_arrays(dataset_id, arrays, obs, act, meta), "bundled mirror"
-        if store.is_installed(dataset_id):
-            return store.load_installed(dataset_id), "installed copy"
-    except (OSError, OffbenchError) as exc:
-        return None, f"unreadable here ({exc})"
-    return None, "not on this machine"
 
 
 def return_histogram(returns: np.ndarray, dataset_id: str):
@@ -115,6 +98,7 @@ def facts(did: str, entry: dict[str, Any], manifest: dict[str, Any] | None) -> l
                                     f"{entry.get('normalized_mean_return')})")),
         ("reference min (random)", _ref(entry, "min")),
         ("reference max (expert)", _ref(entry, "max")),
+        *measure_items(entry),
     ]
     for name, info in sorted(files.items()):
         items.append((f"{name}", f"sha256 {code(info.get('sha256'))}, "
@@ -141,6 +125,23 @@ def facts(did: str, entry: dict[str, Any], manifest: dict[str, Any] | None) -> l
     return items
 
 
+def measure_items(entry: dict[str, Any]) -> list[tuple[str, str]]:
+    """TQ and SACo (Schweighofer et al. 2022) with their bases, or why there is none."""
+    detail = entry.get("measures") if isinstance(entry.get("measures"), dict) else {}
+    why = detail.get("note") or "not recorded"
+    tq, saco = entry.get("tq"), entry.get("saco")
+    tq_text = (f"{tq:.3f} <span class=\"note\">(the mean episode return between reference min "
+               "= 0 and reference max = 1)</span>" if tq is not None
+               else esc(f"none: {detail.get('tq_note') or why}"))
+    if saco is None:
+        saco_text = esc(f"none: {detail.get('saco_note') or why}")
+    else:
+        saco_text = (f"{saco:.3f} <span class=\"note\">({esc(detail.get('unique_pairs'))} unique "
+                     f"(state, action) pairs / {esc(detail.get('reference_unique_pairs'))} in "
+                     f"{code(detail.get('saco_reference'))}; {esc(detail.get('counting'))})</span>")
+    return [("trajectory quality (TQ)", tq_text), ("state-action coverage (SACo)", saco_text)]
+
+
 def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables: Path
                ) -> str:
     """The page body of one card; a coverage map ``offbench qerror`` left in the
@@ -150,7 +151,7 @@ def build_card(did: str, entry: dict[str, Any], leaderboard: str | None, tables:
         manifest = json.loads(mpath.read_text(encoding="utf-8")) if mpath.is_file() else None
     except (OSError, ValueError):
         manifest = None
-    items = facts(did, entry, manifest)
+    items = facts(did, {**entry, **measures.standard_fields(did, entry)}, manifest)
     if leaderboard:
         items.insert(0, ("leaderboard", f'<a href="../{esc(leaderboard)}">results on '
                                         f"{esc(did)}</a>"))
