@@ -11,6 +11,11 @@ time of each collection.
     python scripts/build_catalog.py --home H --only cartpole,acrobot/medium   # re-collect some
     python scripts/build_catalog.py --update offbench/gridworld/full-v1,...   # add only these
 
+    python scripts/build_catalog.py --measure          # only recompute derived fields
+
+``--measure`` collects nothing: it recomputes every entry's derived fields (data statistics,
+notes, and the dataset measures TQ and SACo of ``offbench.data.measures``) from the bundled
+files and rewrites ``catalog.json`` and ``README.md``; every data file stays byte for byte.
 ``--update`` collects just the named ids and merges them into the existing ``datasets/``: the
 other entries' files stay byte for byte, their catalog entries only gain fields (such as
 ``superseded_by``) and have their derived fields (data statistics, notes) recomputed from
@@ -143,6 +148,9 @@ def parse_args() -> argparse.Namespace:
                     help="comma-separated exact ids: collect only these and merge them into "
                          "the existing catalog, index and README of --out; every other entry "
                          "and its files stay byte for byte")
+    ap.add_argument("--measure", action="store_true",
+                    help="collect nothing: recompute the derived fields (TQ and SACo included) "
+                         "of every entry of --out from its bundled files")
     return ap.parse_args()
 
 
@@ -269,14 +277,54 @@ def data_stats(ds, refs: dict) -> dict:
             "normalized_mean_return": round(normalized(mean, refs), 2)}
 
 
-def bundled_stats(out: Path, did: str, entry: dict) -> dict:
-    """``data_stats`` of an entry kept from ``out``, read from its bundled (checked) file."""
+def read_bundled(roots: list[Path], did: str, entry: dict):
+    """The dataset of a catalog entry from the first mirror root holding its (checked) file."""
     from offbench.data.hdf5 import read_checked
     from offbench.data.store import dataset_from_arrays
 
-    arrays, meta, obs_space, act_space = read_checked(out / entry["files"]["data.h5"]["path"])
-    ds = dataset_from_arrays(did, arrays, obs_space, act_space, meta)
+    rel = entry["files"]["data.h5"]["path"]
+    path = next((r / rel for r in roots if (r / rel).is_file()), roots[-1] / rel)
+    arrays, meta, obs_space, act_space = read_checked(path)
+    return dataset_from_arrays(did, arrays, obs_space, act_space, meta)
+
+
+def bundled_stats(out: Path, did: str, entry: dict) -> dict:
+    """``data_stats`` of an entry kept from ``out``, read from its bundled (checked) file."""
+    ds = read_bundled([out], did, entry)
     return data_stats(ds, {k: entry[k] for k in ("ref_min_score", "ref_max_score")})
+
+
+def add_measures(entries: dict, roots: list[Path]) -> None:
+    """TQ and SACo of every entry (``offbench.data.measures``), each against the reference
+    its environment has among ``entries``; the data is read from the mirror ``roots``."""
+    from offbench.data import measures
+
+    for did, entry in entries.items():
+        ds = read_bundled(roots, did, entry)
+        ref_id = measures.reference_id(entry["env_id"], entries)
+        ref = None if ref_id is None else read_bundled(roots, ref_id, entries[ref_id])
+        entry.update(measures.measure(ds, ref, ref_id))
+
+
+def refresh(out: Path) -> None:
+    """``--measure``: every entry's derived fields again, from the files already in ``out``."""
+    from offbench.fs import atomic_write
+
+    catalog = json.loads((out / "catalog.json").read_text())
+    for did, entry in catalog["datasets"].items():
+        entry.update(bundled_stats(out, did, entry))
+        entry.update(extra_fields(did, entry))
+    add_measures(catalog["datasets"], [out])
+    atomic_write(out / "catalog.json", json.dumps(catalog, indent=2, sort_keys=True) + "\n")
+    write_readme(out, catalog)
+
+
+def write_readme(out: Path, catalog: dict) -> None:
+    from offbench.fs import atomic_write
+
+    order = [parse_command(c)["dataset_id"] for c in COMMANDS]
+    ordered = {d: catalog["datasets"][d] for d in order if d in catalog["datasets"]}
+    atomic_write(out / "README.md", readme(ordered))
 
 
 def old_files(out: Path) -> tuple[dict, dict]:
@@ -319,10 +367,9 @@ def build(commands: list[str], update: list[str], timings: dict, staging: Path,
             # statistics recomputed from those files (their definition was fixed in issue 15)
             entry.update(bundled_stats(out, did, entry))
             entry.update(extra_fields(did, entry))
+    add_measures(catalog["datasets"], [staging, out])
     atomic_write(staging / "catalog.json", json.dumps(catalog, indent=2, sort_keys=True) + "\n")
-    order = [parse_command(c)["dataset_id"] for c in COMMANDS]
-    ordered = {d: catalog["datasets"][d] for d in order if d in catalog["datasets"]}
-    atomic_write(staging / "README.md", readme(ordered))
+    write_readme(staging, catalog)
     return moves + [staging / "catalog.json", staging / "README.md"]
 
 
@@ -336,6 +383,10 @@ def main() -> None:
     from offbench.fs import make_dirs, staging_dir
 
     out = Path(args.out).resolve()
+    if args.measure:
+        refresh(out)
+        print(f"rewrote {out / 'catalog.json'} and {out / 'README.md'}", file=sys.stderr)
+        return
     update = [d for d in args.update.split(",") if d]
     known = {parse_command(c)["dataset_id"]: c for c in COMMANDS}
     unknown = [d for d in update if d not in known]
@@ -379,6 +430,7 @@ def readme(entries: dict) -> str:
             f"{e['ref_max_score']:.2f} | {e['collect_seconds']} |"
         )
     lines += grid_readme(entries)
+    lines += measures_readme(entries)
     lines += ["", "Reference sources:", ""]
     seen = set()
     for e in entries.values():
@@ -410,6 +462,31 @@ def grid_readme(entries: dict) -> list[str]:
                      f"{'yes' if e['support_optimal_reaches_goal'] else 'no'} |")
     lines += [""] + [f"- {did} is superseded by {e['superseded_by']}: {e['superseded_reason']}"
                      for did, e in entries.items() if "superseded_by" in e]
+    return lines
+
+
+def measures_readme(entries: dict) -> list[str]:
+    """TQ and SACo (Schweighofer et al. 2022) per dataset, with what they rest on."""
+    rows = [(d, e) for d, e in entries.items() if "saco" in e]
+    if not rows:
+        return []
+    lines = [
+        "", "Dataset measures (Schweighofer et al. 2022, `offbench.data.measures`): TQ = mean "
+        "return of the complete episodes, 0 at ref min and 1 at ref max (none for one-step "
+        "samples); SACo = unique (state, action) pairs over those of the reference dataset "
+        "(the environment's dqlrnd dataset; the grid world's full-coverage one), counted "
+        "exactly for discrete observations and over 100 equal-width bins per dimension "
+        "between the reference's minimum and maximum for continuous ones.", "",
+        "| id | TQ | SACo | unique pairs | reference | counting |",
+        "|---|---:|---:|---:|---|---|",
+    ]
+    for did, e in rows:
+        m = e["measures"]
+        tq = "n/a" if e["tq"] is None else f"{e['tq']:.3f}"
+        saco = "n/a" if e["saco"] is None else f"{e['saco']:.3f}"
+        how = (m["counting"] or "").split(":")[0].split(" (")[0]
+        lines.append(f"| {did} | {tq} | {saco} | {m['unique_pairs']} | "
+                     f"{m['saco_reference']} | {how} |")
     return lines
 
 
