@@ -149,3 +149,32 @@ def test_the_recorded_command_adds_the_measures_and_changes_nothing_else(tmp_pat
     changed = [p for p in files if (out / p).read_bytes() != (root / p).read_bytes()]
     assert set(changed) <= {Path("catalog.json"), Path("README.md")}
     assert "| offbench/cartpole/dqlrnd-v0 | 0.120 | 1.000 |" in (out / "README.md").read_text()
+
+
+def test_the_figure_puts_every_algorithm_on_every_committed_board():
+    from offbench.report import measures_plot
+    from offbench.report.leaderboard import read_docs
+    from offbench.report.site import index_page
+
+    docs = read_docs(catalog.bundled_mirror().parent / "leaderboards")
+    entries = catalog.load_catalog()
+    pts = measures_plot.points(docs, entries)
+    scores = {(d["dataset"]["dataset_id"], r["algo"]): r["final"]["iqm"]
+              for d in docs for r in d["rows"]}
+    assert {(p.dataset_id, p.algo) for p in pts} == set(scores) and len(pts) == 27 * 5
+    for p in pts:
+        fields = measures.standard_fields(p.dataset_id, entries[p.dataset_id])
+        assert (p.score, p.tq, p.saco) == (scores[p.dataset_id, p.algo], fields["tq"],
+                                           fields["saco"])
+    png = measures_plot.draw_png(pts)
+    assert png.startswith(b"\x89PNG") and png == measures_plot.draw_png(pts)
+    fig = measures_plot.plotly_figure(pts)
+    assert [t["name"] for t in fig["data"]] == ["bc", "cql", "diql", "dql", "iql"]
+    bc = fig["data"][0]
+    na = {d for d, y in zip(bc["text"], bc["y"], strict=True) if y == measures_plot.NA_TQ}
+    assert na == {d for d in entries if "-v1" in d and "narrow" not in d} | {
+        "offbench/gridworld/random-v0"}
+    assert 'id="measures"' in index_page.measures_section(docs, entries)
+    # boards of datasets outside the catalog have no measures: no section, no dead link
+    foreign = [{**d, "dataset": {**d["dataset"], "dataset_id": "t/x/y-v0"}} for d in docs[:2]]
+    assert index_page.measures_section(foreign, entries) == ""

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from offbench.data import measures
+from offbench.report import measures_plot
 from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate, level_aggregates, quality
 from offbench.report.overview import board_algos
 from offbench.report.palette import algo_color
@@ -115,22 +117,46 @@ def cards_section(entries: dict[str, dict[str, Any]], boards: set[str]) -> str:
                 else cards.page_name(did))
         link = f'<a href="{esc(card)}">{esc(did)}</a>'
         steps, episodes = e.get("total_steps"), e.get("total_episodes")
+        m = measures.standard_fields(did, e)
+        tq, saco = (_measure_cell(m[k]) for k in ("tq", "saco"))
         rows.append(f"<tr>{cell(link, did)}{cell(esc(e.get('env_id')), cls='text')}"
                     f"{cell(esc(quality(did)), cls='text')}{cell(str(steps), steps)}"
-                    f"{cell(str(episodes), episodes)}{cell(str(size), size)}"
+                    f"{cell(str(episodes), episodes)}{tq}{saco}{cell(str(size), size)}"
                     f"{cell(board, cls='text')}</tr>")
     heads = [("dataset", "text"), ("environment", "text"), ("quality", "text"),
-             ("steps", "num"), ("episodes", "num"), ("size (bytes)", "num"),
-             ("leaderboard", "text")]
+             ("steps", "num"), ("episodes", "num"), ("TQ", "num"), ("SACo", "num"),
+             ("size (bytes)", "num"), ("leaderboard", "text")]
     return ('<h2 id="datasets">Datasets</h2>\n'
             "<p>A card per standard dataset: spaces, returns, reference "
-            "scores, checksums and the commands that make and fetch it.</p>\n"
+            "scores, checksums and the commands that make and fetch it. TQ and SACo are "
+            "the dataset measures of Schweighofer et al. (2022); each card gives their "
+            "bases.</p>\n"
             + table("datasets", heads, rows))
+
+
+def _measure_cell(value: float | None) -> str:
+    return cell("n/a", -1) if value is None else cell(f"{value:.3f}", value)
+
+
+def measures_section(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]]) -> str:
+    """Each algorithm's score in the (SACo, TQ) plane; nothing without a standard board."""
+    pts = measures_plot.points(docs, entries)
+    if not pts:
+        return ""
+    return ('<h2 id="measures">Score by dataset measures (TQ, SACo)</h2>\n'
+            "<p>Schweighofer et al. (2022) describe a dataset by its trajectory quality "
+            "(TQ: the mean episode return, 0 at the random reference and 1 at the expert "
+            "one) and its state-action coverage (SACo: unique (state, action) pairs over "
+            "those of the environment's dqlrnd dataset, the grid world's full-coverage one; "
+            "continuous states counted in 100 bins per dimension). Each panel is one "
+            "algorithm, each marker a dataset coloured by the algorithm's final score (IQM "
+            "over seeds); n/a: one-step samples, which have no TQ. Hover for the "
+            "dataset.</p>\n" + figure("measures", measures_plot.plotly_figure(pts)))
 
 
 SECTIONS = (("matrix", "matrix"), ("aggregate", "aggregate"), ("levels", "per level"),
             ("profiles", "profiles"), ("improvement", "P(improvement)"),
-            ("all-rows", "all rows"), ("datasets", "datasets"))
+            ("measures", "TQ / SACo"), ("all-rows", "all rows"), ("datasets", "datasets"))
 
 
 def all_rows_section(docs: list[dict[str, Any]]) -> str:
@@ -155,6 +181,7 @@ def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps:
         levels_section(docs, reps, seed),
         front.profiles_section(docs, reps, seed),
         front.improvement_section(docs, reps, seed),
+        measures_section(docs, entries),
         all_rows_section(docs),
         cards_section(entries, {d["dataset"]["dataset_id"] for d in docs}),
     ])
