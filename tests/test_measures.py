@@ -123,6 +123,7 @@ def test_every_standard_dataset_has_tq_and_saco_in_datasets_info():
             assert info["tq"] == pytest.approx(entry["normalized_mean_return"] / 100, abs=1e-4)
 
 
+@pytest.mark.slow
 def test_the_recorded_command_adds_the_measures_and_changes_nothing_else(tmp_path):
     """`python scripts/build_catalog.py --measure`, on a copy of datasets/: the catalog
     gains tq, saco and measures (the data layer's own numbers), nothing else moves."""
@@ -178,3 +179,18 @@ def test_the_figure_puts_every_algorithm_on_every_committed_board():
     # boards of datasets outside the catalog have no measures: no section, no dead link
     foreign = [{**d, "dataset": {**d["dataset"], "dataset_id": "t/x/y-v0"}} for d in docs[:2]]
     assert index_page.measures_section(foreign, entries) == ""
+
+
+def test_a_dataset_of_a_standard_env_is_measured_against_its_reference():
+    """A user's CartPole data: TQ from its own references, SACo against the standard
+    dqlrnd dataset's bins; an observation shape the reference lacks gets no SACo."""
+    obs = np.zeros((3, 4), np.float32)
+    ds = make(obs, [0, 1, 1], [([1, 1, 1], "term")], refs=(1.0, 4.0))
+    fields = measures.dataset_fields(ds)
+    assert fields["tq"] == round(2 / 3, 4)  # rounded as the catalog records it
+    ref = fields["measures"]["reference_unique_pairs"]
+    assert fields["measures"]["saco_reference"] == "offbench/cartpole/dqlrnd-v0"
+    assert (fields["measures"]["unique_pairs"], fields["saco"]) == (2, round(2 / ref, 4))
+    other = measures.dataset_fields(make(np.zeros((3, 2), np.float32), [0, 1, 1],
+                                         [([1, 1, 1], "term")]))
+    assert other["saco"] is None and "shape (4,)" in other["measures"]["saco_note"]

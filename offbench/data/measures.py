@@ -174,6 +174,9 @@ def dataset_fields(dataset: Dataset, entries: dict[str, dict[str, Any]] | None =
     if ref_id is None or ref_id == dataset.id:
         return measure(dataset, dataset if ref_id else None, ref_id)
     reference, where = load_local(ref_id, entries[ref_id])
+    if reference is not None and reference.obs_shape != dataset.obs_shape:
+        reference, where = None, (f"observed otherwise (shape {reference.obs_shape}, this "
+                                  f"dataset's {dataset.obs_shape})")
     fields = measure(dataset, reference, ref_id if reference is not None else None)
     if reference is None:
         fields["measures"]["saco_note"] = f"the reference {ref_id} is {where}"
