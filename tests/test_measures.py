@@ -194,3 +194,26 @@ def test_a_dataset_of_a_standard_env_is_measured_against_its_reference():
     other = measures.dataset_fields(make(np.zeros((3, 2), np.float32), [0, 1, 1],
                                          [([1, 1, 1], "term")]))
     assert other["saco"] is None and "shape (4,)" in other["measures"]["saco_note"]
+
+
+def test_info_of_installed_datasets_has_the_measures():
+    """A downloaded standard dataset shows the catalog's measures; a collected one is
+    measured on the spot, against the standard reference of its environment."""
+    import offbench
+    from tests._data_fixtures import collect_random
+
+    did = "offbench/gridworld/narrow-v1"
+    offbench.load_dataset(did, download=True)
+    info = json.loads(run("datasets", "info", did, "--json").output)
+    assert info["installed"] is True
+    expected = measures.standard_fields(did, catalog.load_catalog()[did])
+    assert {k: info[k] for k in measures.FIELDS} == expected and expected["saco"] == 0.2955
+    mine = collect_random("t/cp/random-v0", steps=300, seed=3)
+    info = json.loads(run("datasets", "info", mine, "--json").output)
+    ds = offbench.load_dataset(mine)
+    assert info["tq"] == round(measures.trajectory_quality(ds), 4)
+    assert info["measures"]["saco_reference"] == "offbench/cartpole/dqlrnd-v0"
+    assert 0 < info["saco"] < 300 / 71158
+    r = run("datasets", "info", mine)
+    text = " ".join(r.output.replace("│", " ").split())
+    assert r.exit_code == 0 and "pairs / 71158 in offbench/cartpole/dqlrnd-v0" in text
