@@ -175,7 +175,8 @@ def test_the_figure_puts_every_algorithm_on_every_committed_board():
     na = {d for d, y in zip(bc["text"], bc["y"], strict=True) if y == measures_plot.NA_TQ}
     assert na == {d for d in entries if "-v1" in d and "narrow" not in d} | {
         "offbench/gridworld/random-v0"}
-    assert 'id="measures"' in index_page.measures_section(docs, entries)
+    section = index_page.measures_section(docs, entries)
+    assert section.count('id="measures"') == 1 and 'id="measures-plot"' in section
     # boards of datasets outside the catalog have no measures: no section, no dead link
     foreign = [{**d, "dataset": {**d["dataset"], "dataset_id": "t/x/y-v0"}} for d in docs[:2]]
     assert index_page.measures_section(foreign, entries) == ""

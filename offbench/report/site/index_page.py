@@ -151,7 +151,7 @@ def measures_section(docs: list[dict[str, Any]], entries: dict[str, dict[str, An
             "continuous states counted in 100 bins per dimension). Each panel is one "
             "algorithm, each marker a dataset coloured by the algorithm's final score (IQM "
             "over seeds); n/a: one-step samples, which have no TQ. Hover for the "
-            "dataset.</p>\n" + figure("measures", measures_plot.plotly_figure(pts)))
+            "dataset.</p>\n" + figure("measures-plot", measures_plot.plotly_figure(pts)))
 
 
 SECTIONS = (("matrix", "matrix"), ("aggregate", "aggregate"), ("levels", "per level"),
