@@ -100,6 +100,9 @@ _Precision = Annotated[str | None, typer.Option(
     "--precision", help="fp32, or bf16: mixed precision (bfloat16 matrix products under "
     "torch.autocast), for CPUs with AVX512-BF16 or AMX; recorded in the run protocol "
     "(default fp32).")]
+_Device = Annotated[str | None, typer.Option(
+    "--device", help="torch device: cpu, cuda, cuda:1 or mps (the agent option device; on a "
+    "GPU one process trains every seed stacked). Default cpu.")]
 _Loggers = Annotated[list[str] | None, typer.Option(
     "--logger", help="Also log each seed's metrics and evaluations to: tensorboard (event "
     "files in <run>/tb/; pip install 'offbench\\[tensorboard]'), or a registered logger. "
@@ -121,6 +124,7 @@ def eval_cmd(
     eval_every: _EvalEvery = None,
     eval_episodes: _EvalEpisodes = None,
     precision: _Precision = None,
+    device: _Device = None,
     out: Annotated[str, typer.Option("--out", help="Folder for run directories.")] = "runs",
     resume: Annotated[bool, typer.Option("--resume", help="Continue interrupted runs from "
                                          "their last checkpoint.")] = False,
@@ -144,7 +148,8 @@ def eval_cmd(
         return
     overrides = parse_sets(set_ or [])
     for key, value in (("num_updates", steps), ("eval_every", eval_every),
-                       ("eval_episodes", eval_episodes), ("precision", precision)):
+                       ("eval_episodes", eval_episodes), ("precision", precision),
+                       ("device", device)):
         if value is not None:
             overrides[key] = value
     seed_list = parse_seeds(seeds)
@@ -157,7 +162,8 @@ def eval_cmd(
     except KeyboardInterrupt:
         again = ["--algo", algo, "--dataset", dataset, "--seeds", seeds, "--out", out,
                  *_given(steps=steps, eval_every=eval_every, eval_episodes=eval_episodes,
-                         precision=precision, workers=workers, stack_seeds=stack_seeds),
+                         precision=precision, device=device, workers=workers,
+                         stack_seeds=stack_seeds),
                  *[x for pair in set_ or [] for x in ("--set", pair)],
                  *[x for name in logger or [] for x in ("--logger", name)], "--resume"]
         _interrupted(algo, dataset, seed_list, out, again)

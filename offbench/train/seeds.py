@@ -45,18 +45,26 @@ def available_cores() -> int:
 
 
 def plan_workers(num_seeds: int, num_updates: int, can_stack: bool,
-                 workers: int | None = None, stack_seeds: bool | None = None
-                 ) -> tuple[int, bool]:
+                 workers: int | None = None, stack_seeds: bool | None = None,
+                 device: str = "cpu") -> tuple[int, bool]:
     """(worker processes, stack seeds within each) for ``offbench eval --seeds``.
 
     Default: one single-thread worker per core when the budget amortizes a worker's
     start-up, and the seeds of each worker stacked into one model when the agent can.
+    On a GPU one process trains every seed: the stack fills the device, and workers are
+    forked, which CUDA does not survive once the parent has touched it.
     """
     if stack_seeds is None:
         stack_seeds = can_stack
     if stack_seeds and not can_stack:
         raise InvalidInputError("--stack-seeds on: this agent cannot stack seeds (it sets "
                                 "no stackable = True); use --workers instead")
+    gpu = not str(device).startswith("cpu")
+    if gpu and workers is not None and workers > 1:
+        raise InvalidInputError(f"--workers {workers} with device {device}: one process "
+                                "trains every seed on a GPU (stacked); drop --workers")
+    if workers is None and gpu:
+        workers = 1
     if workers is None:
         big = num_seeds * num_updates >= WORKER_MIN_SEED_UPDATES
         workers = min(available_cores(), num_seeds) if big else 1
@@ -370,7 +378,8 @@ def _plan(job: _Job, starts: dict[int, int], workers: int | None,
           stack_seeds: bool | None) -> list[list[Piece]]:
     protocol = job.protocol
     n_workers, job.stack = plan_workers(len(starts), protocol.num_updates,
-                                        spec(job.algo).stackable, workers, stack_seeds)
+                                        spec(job.algo).stackable, workers, stack_seeds,
+                                        getattr(job.config, "device", "cpu"))
     return plan_pieces(starts, protocol.num_updates, protocol.eval_every, n_workers)
 
 
@@ -380,7 +389,8 @@ def _check_memory(job: _Job, num_seeds: int, workers: int | None,
     seeds plus a cut seed's piece."""
     dataset = job.dataset
     n_workers, stack = plan_workers(num_seeds, job.protocol.num_updates,
-                                    spec(job.algo).stackable, workers, stack_seeds)
+                                    spec(job.algo).stackable, workers, stack_seeds,
+                                    getattr(job.config, "device", "cpu"))
     obs_dim = int(dataset.observations.reshape(len(dataset), -1).shape[1])
     check_memory(job.config, obs_dim, dataset.num_actions, len(dataset),
                  min(num_seeds, -(-num_seeds // n_workers) + 1) if stack else 1)
