@@ -13,6 +13,7 @@ import gymnasium
 
 from offbench.envs.extras import MissingExtraError, require_extra
 from offbench.envs.gridworld import DEFAULT_LAYOUT, GridWorldEnv
+from offbench.envs.minatar import MINATAR_GAMES, STICKY_ACTION_PROB, TIME_LIMIT
 from offbench.envs.minigrid import MINIGRID_VARIANTS
 from offbench.errors import InvalidInputError, UnknownIdError, did_you_mean
 
@@ -47,13 +48,25 @@ def register_envs() -> None:
                 max_episode_steps=max_steps,
                 kwargs={"minigrid_id": minigrid_id},
             )
+    # Every constructor argument is registered, so a dataset's env_spec cannot change the
+    # sticky-action rate or the ramping that evaluation plays with (check_metadata refuses
+    # kwargs that differ from the registered ones).
+    for env_id, game in MINATAR_GAMES.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="offbench.envs.minatar:MinAtarEnv",
+                max_episode_steps=TIME_LIMIT,
+                kwargs={"game": game, "sticky_action_prob": STICKY_ACTION_PROB,
+                        "difficulty_ramping": True},
+            )
 
 
 register_envs()
 
 __all__ = ["DEFAULT_LAYOUT", "GRIDWORLD_ID", "GRIDWORLD_ROWCOL_ID", "GRIDWORLD_VARIANTS",
-           "MINIGRID_VARIANTS", "GridWorldEnv", "MissingExtraError", "check_env_id", "make_env",
-           "register_envs"]
+           "MINATAR_GAMES", "MINIGRID_VARIANTS", "GridWorldEnv", "MissingExtraError",
+           "check_env_id", "make_env", "register_envs"]
 
 
 def check_env_id(env_id: str, allow_import: bool = False) -> str:
@@ -73,8 +86,8 @@ def check_env_id(env_id: str, allow_import: bool = False) -> str:
             "Gymnasium: import the package that registers it, or in Python pass "
             "allow_import=True if you trust it"
         )
-    # An extra's envs (LunarLander, MiniGrid) say which pip to run, before Gymnasium's own
-    # hint (``gymnasium[box2d]``) or an unknown-id error; importing minigrid registers its ids.
+    # An extra's envs (LunarLander, MiniGrid, MinAtar) say which pip to run, before Gymnasium's
+    # own hint (``gymnasium[box2d]``) or an unknown-id error; importing minigrid registers its ids.
     require_extra(env_id)
     if ":" not in env_id and env_id not in gymnasium.registry:
         raise UnknownIdError(

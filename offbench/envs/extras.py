@@ -10,6 +10,7 @@ itself, so it also catches a broken install (and a test can simulate one through
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import PackageNotFoundError, version
 
 from offbench.errors import OffbenchError
 
@@ -17,10 +18,16 @@ from offbench.errors import OffbenchError
 EXTRAS = {
     "box2d": ("Box2D", "LunarLander"),
     "minigrid": ("minigrid", "MiniGrid"),
+    "minatar": ("minatar", "MinAtar"),
 }
 # env-id name prefixes (namespace stripped) -> the extra they need
 _PREFIXES = (("LunarLander", "box2d"), ("BipedalWalker", "box2d"), ("CarRacing", "box2d"),
-             ("MiniGrid-", "minigrid"), ("BabyAI-", "minigrid"))
+             ("MiniGrid-", "minigrid"), ("BabyAI-", "minigrid"), ("MinAtar-", "minatar"))
+# extra -> its distribution, for the extras whose version a dataset records. MinAtar's
+# 1.0.15 wheel and its later source share one version number yet declare different
+# observation dtypes, so its datasets name the version they were made with. (box2d and
+# minigrid datasets were published without: recording it now would change their bytes.)
+RECORDED_VERSIONS = {"minatar": "minatar"}
 
 
 class MissingExtraError(OffbenchError, ImportError):
@@ -31,6 +38,17 @@ def extra_for(env_id: str) -> str | None:
     """The offbench extra ``env_id`` needs, or None."""
     name = env_id.rsplit("/", 1)[-1].rsplit(":", 1)[-1]
     return next((extra for prefix, extra in _PREFIXES if name.startswith(prefix)), None)
+
+
+def extra_versions(env_id: str) -> dict[str, str]:
+    """``{distribution: version}`` of the recorded extra ``env_id`` needs, if any."""
+    dist = RECORDED_VERSIONS.get(extra_for(env_id) or "")
+    if dist is None:
+        return {}
+    try:
+        return {dist: version(dist)}
+    except PackageNotFoundError:
+        return {}
 
 
 def require_extra(env_id: str) -> None:
