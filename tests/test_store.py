@@ -149,7 +149,7 @@ def test_truncated_file_is_a_clear_error():
 def test_exception_mid_write_leaves_nothing_visible(monkeypatch):
     from offbench.data import hdf5
 
-    def boom(path, arrays, metadata):
+    def boom(path, arrays, metadata, **options):
         path.write_bytes(b"partial")
         raise RuntimeError("disk full")
 

@@ -11,6 +11,14 @@ the checksummed file (external links, soft links, external raw storage, virtual
 datasets), filters that could load a plugin, and declared sizes over a cap, all
 before a single byte is decompressed; then the metadata, the declared spaces and the
 arrays themselves (see :mod:`offbench.data.integrity`).
+
+Binary observations (a ``Box(0, 1, shape, uint8)`` space, MinAtar's) are stored bit-packed,
+a file of format version 2: each row of ``observations`` and ``final_observations`` is
+``np.packbits`` of the observation flattened in C order (NumPy's big bit order, zero
+padding), so a (10, 10, 4) observation takes 50 bytes instead of 400; each of the two
+arrays carries the attributes ``packing = "packbits"`` and ``unpacked_shape``. Readers
+unpack, so every caller sees the same uint8 arrays as from an unpacked file. Every other
+file stays version 1, byte for byte as before.
 """
 
 from __future__ import annotations
@@ -31,6 +39,13 @@ from offbench.fs import NotRegularFileError, finish_file, open_regular
 
 FORMAT_NAME = "offbench-flat"
 FORMAT_VERSION = 1
+# The same arrays with binary observations bit-packed. An offbench that predates packing
+# refuses such a file by its version, rather than misreading the packed rows.
+PACKED_FORMAT_VERSION = 2
+PACKING = "packbits"
+OBSERVATION_ARRAYS = ("observations", "final_observations")
+_PACKING_ATTRS = {"packing", "unpacked_shape"}
+_MAX_ATTR_BYTES = 1024
 ARRAYS = (
     "observations",
     "actions",
@@ -60,26 +75,66 @@ _DTYPE_KINDS = {
 }
 
 
-def write_h5(path: Path, arrays: dict[str, np.ndarray], metadata: dict[str, Any]) -> None:
-    """Write the arrays and a JSON metadata attribute; byte-reproducible for equal input."""
+def write_h5(path: Path, arrays: dict[str, np.ndarray], metadata: dict[str, Any], *,
+             pack: bool = False) -> None:
+    """Write the arrays and a JSON metadata attribute; byte-reproducible for equal input.
+
+    ``pack`` stores the observation arrays bit-packed (they must hold only 0 and 1; see
+    :func:`packable`) in a format-version-2 file.
+    """
     # track_times=False keeps the file bytes (and so its sha256) a pure function of the content.
     with h5py.File(path, "w", track_order=True) as f:
         f.attrs["format"] = FORMAT_NAME
-        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["format_version"] = PACKED_FORMAT_VERSION if pack else FORMAT_VERSION
         f.attrs["metadata"] = json.dumps(metadata, sort_keys=True)
         for name in ARRAYS:
             a = np.ascontiguousarray(arrays[name])
-            chunks = (min(_CHUNK_ROWS, max(1, a.shape[0])),) + a.shape[1:]
-            f.create_dataset(
+            packed = pack and name in OBSERVATION_ARRAYS
+            stored = pack_bits(a) if packed else a
+            chunks = (min(_CHUNK_ROWS, max(1, stored.shape[0])),) + stored.shape[1:]
+            dset = f.create_dataset(
                 name,
-                data=a,
+                data=stored,
                 chunks=chunks,
                 compression="gzip",
                 compression_opts=4,
                 shuffle=True,
                 track_times=False,
             )
+            if packed:
+                dset.attrs["packing"] = PACKING
+                dset.attrs["unpacked_shape"] = np.asarray(a.shape[1:], dtype=np.int64)
     finish_file(path)
+
+
+def binary_space(space: gym.spaces.Space) -> bool:
+    """Whether ``space`` is a uint8 Box with bounds 0 and 1 everywhere."""
+    return (isinstance(space, gym.spaces.Box) and space.dtype == np.uint8
+            and bool(np.all(space.low == 0)) and bool(np.all(space.high == 1)))
+
+
+def packable(space: gym.spaces.Space, arrays: dict[str, np.ndarray]) -> bool:
+    """Whether a dataset's observations are stored bit-packed: a binary space and uint8
+    arrays (which the integrity check has already bounded to 0 and 1)."""
+    return binary_space(space) and all(arrays[n].dtype == np.uint8 for n in OBSERVATION_ARRAYS)
+
+
+def pack_bits(obs: np.ndarray) -> np.ndarray:
+    """(N, *shape) 0/1 uint8 -> (N, ceil(prod(shape) / 8)) uint8, each row packed."""
+    if obs.size and obs.max() > 1:
+        raise ValueError("only 0/1 observations can be bit-packed")
+    return np.packbits(obs.reshape(obs.shape[0], -1), axis=1)
+
+
+def unpack_bits(packed: np.ndarray, shape: tuple[int, ...], name: str, where: str) -> np.ndarray:
+    """The inverse of :func:`pack_bits`; set padding bits are damage (a packed file has
+    one encoding per content, so equal data means equal bytes)."""
+    size = math.prod(shape)
+    bits = np.unpackbits(packed, axis=1)
+    if bits[:, size:].any():
+        raise DamagedDataError(f"{where}: {name} has padding bits set beyond its "
+                               f"{size} packed values")
+    return np.ascontiguousarray(bits[:, :size]).reshape(packed.shape[0], *shape)
 
 
 def max_dataset_bytes() -> int:
@@ -132,10 +187,12 @@ def _read(path: Path, max_bytes: int | None, where: str | None, *, arrays: bool)
     _check_regular(path, cap, name)
     try:
         with h5py.File(path, "r") as f:
-            meta = _check_layout(f, name, cap)
+            meta, packed = _check_layout(f, name, cap)
             obs_space = parse_space(meta.get("observation_space"), f"{name}: observation space")
             act_space = parse_space(meta.get("action_space"), f"{name}: action space")
-            _check_shapes(f, name, obs_space)
+            if packed:
+                _check_packing(f, name, obs_space)
+            _check_shapes(f, name, obs_space, packed)
             data = {a: f[a][()] for a in ARRAYS} if arrays else {}
     except (DamagedDataError, InvalidInputError):
         raise
@@ -146,6 +203,9 @@ def _read(path: Path, max_bytes: int | None, where: str | None, *, arrays: bool)
         ) from None
     if not isinstance(act_space, gym.spaces.Discrete):
         raise DamagedDataError(f"{name}: action space {act_space} is not Discrete")
+    if packed and data:
+        for a in OBSERVATION_ARRAYS:
+            data[a] = unpack_bits(data[a], tuple(obs_space.shape), a, name)
     return data, meta, obs_space, act_space
 
 
@@ -179,13 +239,16 @@ def _check_regular(path: Path, cap: int, name: str) -> None:
         )
 
 
-def _check_layout(f: h5py.File, path: str, cap: int) -> dict[str, Any]:
-    """Tags, metadata and every object's storage, all without reading array data."""
+def _check_layout(f: h5py.File, path: str, cap: int) -> tuple[dict[str, Any], bool]:
+    """Tags, metadata and every object's storage, all without reading array data; returns
+    the metadata and whether the observations are bit-packed."""
     if f.attrs.get("format") != FORMAT_NAME:
         raise DamagedDataError(f"{path} is not an offbench dataset file (no '{FORMAT_NAME}' tag)")
-    if f.attrs.get("format_version") != FORMAT_VERSION:
-        raise DamagedDataError(f"{path} has format version {f.attrs.get('format_version')!r}, "
-                               f"expected {FORMAT_VERSION}")
+    version = f.attrs.get("format_version")
+    if version not in (FORMAT_VERSION, PACKED_FORMAT_VERSION):
+        raise DamagedDataError(f"{path} has format version {version!r}, expected "
+                               f"{FORMAT_VERSION} or {PACKED_FORMAT_VERSION}")
+    packed = version == PACKED_FORMAT_VERSION
     names = set(f.keys())
     if names != set(ARRAYS):
         extra, missing = sorted(names - set(ARRAYS)), sorted(set(ARRAYS) - names)
@@ -197,17 +260,18 @@ def _check_layout(f: h5py.File, path: str, cap: int) -> dict[str, Any]:
         link = f.get(name, getlink=True)
         if not isinstance(link, h5py.HardLink):
             raise DamagedDataError(f"{path}: {name} is a {type(link).__name__}, not stored data")
-        declared += _check_storage(f[name], name, path)
+        declared += _check_storage(f[name], name, path, packed and name in OBSERVATION_ARRAYS)
     if declared > cap:
         raise DamagedDataError(
             f"{path} declares {declared:,} bytes of arrays, over the cap of {cap:,} (a "
             f"decompression bomb?); raise {MAX_BYTES_ENV} if you trust it"
         )
-    return _metadata(f, path)
+    return _metadata(f, path), packed
 
 
-def _check_storage(dset: Any, name: str, path: str) -> int:
-    """Declared bytes of one array; refuses storage outside the file and odd dtypes."""
+def _check_storage(dset: Any, name: str, path: str, packed: bool = False) -> int:
+    """Declared bytes of one array (a packed one's once unpacked: 8 per stored byte);
+    refuses storage outside the file and odd dtypes."""
     if not isinstance(dset, h5py.Dataset):
         raise DamagedDataError(f"{path}: {name} is a group, not an array")
     if dset.is_virtual:
@@ -226,7 +290,9 @@ def _check_storage(dset: Any, name: str, path: str) -> int:
                                f"{_kind_words(_DTYPE_KINDS[name])}")
     if h5py.check_vlen_dtype(dt) is not None or h5py.check_string_dtype(dt) is not None:
         raise DamagedDataError(f"{path}: {name} has a variable-length dtype")
-    return math.prod(dset.shape or (1,)) * dt.itemsize
+    if packed and dt != np.uint8:
+        raise DamagedDataError(f"{path}: {name} is bit-packed but has dtype {dt}, not uint8")
+    return math.prod(dset.shape or (1,)) * dt.itemsize * (8 if packed else 1)
 
 
 def _kind_words(kinds: str) -> str:
@@ -285,7 +351,33 @@ def _is_int(x: Any) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _check_shapes(f: h5py.File, path: str, obs_space: gym.spaces.Space) -> None:
+def _check_packing(f: h5py.File, path: str, obs_space: gym.spaces.Space) -> None:
+    """A packed file's two observation arrays say how they are packed, and into what: the
+    declared space's shape, which must be binary (only 0/1 values can be packed)."""
+    if not binary_space(obs_space):
+        raise DamagedDataError(f"{path}: its observations are bit-packed, but the observation "
+                               f"space {obs_space} is not a 0/1 uint8 Box")
+    want = tuple(obs_space.shape)
+    for name in OBSERVATION_ARRAYS:
+        attrs = f[name].attrs
+        if set(attrs) != _PACKING_ATTRS:
+            raise DamagedDataError(f"{path}: bit-packed {name} needs exactly the attributes "
+                                   f"{sorted(_PACKING_ATTRS)}, it has {sorted(attrs)[:4]}")
+        if any(attrs.get_id(k).get_storage_size() > _MAX_ATTR_BYTES for k in _PACKING_ATTRS):
+            raise DamagedDataError(f"{path}: {name}'s packing attributes are oversized")
+        packing = attrs["packing"]
+        packing = packing.decode() if isinstance(packing, bytes) else packing
+        if packing != PACKING:
+            raise DamagedDataError(f"{path}: {name} is packed as {str(packing)[:40]!r}; "
+                                   f"offbench reads {PACKING!r} only")
+        shape = np.asarray(attrs["unpacked_shape"])
+        if shape.dtype.kind not in "iu" or shape.ndim != 1 or tuple(shape.tolist()) != want:
+            raise DamagedDataError(f"{path}: {name}'s unpacked shape {shape.tolist()} is not "
+                                   f"the observation space's {list(want)}")
+
+
+def _check_shapes(f: h5py.File, path: str, obs_space: gym.spaces.Space,
+                  packed: bool = False) -> None:
     """Consistent lengths and the declared observation shape, from the declared shapes."""
     n = f["actions"].shape[0] if f["actions"].ndim == 1 else None
     if not n:
@@ -297,10 +389,13 @@ def _check_shapes(f: h5py.File, path: str, obs_space: gym.spaces.Space) -> None:
     if len(e) != 1 or not 1 <= e[0] <= n:
         raise DamagedDataError(f"{path}: episode_starts has shape {e}, expected (E,), 1<=E<={n}")
     want = tuple(obs_space.shape or ())
+    if packed:  # one row of ceil(values / 8) bytes per observation
+        want = (-(-math.prod(want) // 8),)
     for name, rows in (("observations", n), ("final_observations", e[0])):
         if f[name].shape != (rows, *want):
             raise DamagedDataError(f"{path}: {name} has shape {f[name].shape}, expected "
-                                   f"{(rows, *want)} from the observation space")
+                                   f"{(rows, *want)} from the observation space"
+                                   + (" (bit-packed)" if packed else ""))
 
 
 def _check_counts(meta: dict[str, Any], arrays: dict[str, np.ndarray], path: str) -> None:

@@ -33,7 +33,15 @@ from filelock import FileLock
 from minari.serialization import serialize_space
 
 from offbench.data.dataset import Dataset, next_observations_from
-from offbench.data.hdf5 import ARRAYS, check_layout, read_checked, write_h5
+from offbench.data.hdf5 import (
+    ARRAYS,
+    FORMAT_VERSION,
+    PACKED_FORMAT_VERSION,
+    check_layout,
+    packable,
+    read_checked,
+    write_h5,
+)
 from offbench.data.ids import MAX_SEGMENTS, DatasetId, NotInstalledError, join_under, parse_id
 from offbench.data.integrity import check_arrays, check_metadata
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError
@@ -427,12 +435,13 @@ def write_dataset(
         total_episodes=int(arrays["episode_starts"].shape[0]),
     )
     meta.setdefault("versions", package_versions())
-    digest = _content_digest(arrays)
+    digest = _content_digest(arrays)  # of the arrays as loaded: packing plays no part
+    pack = packable(observation_space, arrays)
     with staging_dir() as tmp:
-        write_h5(tmp / DATA_FILE, arrays, meta)
+        write_h5(tmp / DATA_FILE, arrays, meta, pack=pack)
         manifest = {
             "id": did,
-            "format": "offbench-flat/1",
+            "format": f"offbench-flat/{PACKED_FORMAT_VERSION if pack else FORMAT_VERSION}",
             "content_sha256": digest,
             "files": {
                 DATA_FILE: {
@@ -580,9 +589,14 @@ def dataset_from_arrays(dataset_id, arrays, observation_space, action_space, met
     )
 
 
+# What every dataset records the version of; an env's own package (MinAtar) is added by
+# the collector beside these.
+CORE_PACKAGES = ("offbench", "numpy", "gymnasium", "h5py", "torch", "minari")
+
+
 def package_versions() -> dict[str, str]:
     out = {}
-    for pkg in ("offbench", "numpy", "gymnasium", "h5py", "torch", "minari"):
+    for pkg in CORE_PACKAGES:
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:
