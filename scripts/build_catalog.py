@@ -99,6 +99,20 @@ for _env, _ns in MINIGRID:
         f"--id offbench/{_ns}/random-v0",
     ]
 COMMANDS += NEW_ENV_COMMANDS
+# Issue 27: MinAtar's five games (`pip install 'offbench[minatar]'`), binary 10x10xC images
+# stored bit-packed. The random level's recipe; joined to COMMANDS (and the catalog) when the
+# four levels of all five games are collected, with their reference scores.
+MINATAR = [("offbench/MinAtar-Asterix-v0", "minatar-asterix"),
+           ("offbench/MinAtar-Breakout-v0", "minatar-breakout"),
+           ("offbench/MinAtar-Freeway-v0", "minatar-freeway"),
+           ("offbench/MinAtar-Seaquest-v0", "minatar-seaquest"),
+           ("offbench/MinAtar-SpaceInvaders-v0", "minatar-spaceinvaders")]
+MINATAR_RANDOM_STEPS = 100_000
+MINATAR_COMMANDS = [
+    f"offbench collect --env {_env} --policy random --steps {MINATAR_RANDOM_STEPS} --seed 0 "
+    f"--id offbench/{_ns}/random-v0"
+    for _env, _ns in MINATAR
+]
 # id -> (the id that replaces it, why); recorded in the catalog, the files stay as they are
 SUPERSEDED = {
     "offbench/gridworld/random-v0": (

@@ -29,6 +29,7 @@ from offbench.data import store
 from offbench.data.hdf5 import MAX_BYTES_ENV, max_dataset_bytes
 from offbench.data.ids import parse_id
 from offbench.envs import MINIGRID_VARIANTS, make_env
+from offbench.envs.extras import extra_versions
 from offbench.errors import InvalidInputError, OffbenchError, UnknownIdError, did_you_mean
 
 # name -> "module:function" (Gymnasium-style entry points, imported lazily).
@@ -184,6 +185,9 @@ def _metadata(env, policy: str, seed: int, command: str, recipe: dict) -> dict[s
         "seed": seed,
         "recipe": {"command": command, **recipe},
     }
+    extra = extra_versions(env.spec.id)
+    if extra:  # the env's own package (MinAtar) beside offbench's, for its provenance
+        meta["versions"] = {**store.package_versions(), **extra}
     meta.update(_reference_scores(env.spec.id))
     return meta
 

@@ -33,6 +33,7 @@ from offbench.data.dataset import Dataset
 from offbench.data.dataset import native_observations as native
 from offbench.data.hdf5 import max_dataset_bytes
 from offbench.data.integrity import check_dataset
+from offbench.data.store import CORE_PACKAGES
 from offbench.errors import DamagedDataError, InvalidInputError, OffbenchError, UnknownIdError
 
 _MINARI_META = ("algorithm_name", "author", "author_email", "code_permalink", "description")
@@ -219,6 +220,7 @@ def _create(target: str, buffers: list, ds: Dataset, refs: dict) -> None:
             code_permalink=meta.get("code_permalink"),
             author=meta.get("author") or "offbench",
             description=meta.get("description") or f"Exported by offbench from {ds.id}",
+            requirements=env_requirements(meta) or None,
             **refs,
         )
     except OSError:
@@ -228,6 +230,15 @@ def _create(target: str, buffers: list, ds: Dataset, refs: dict) -> None:
             f"Minari refused to write {target} from {ds.id} ({type(exc).__name__}: {exc}); "
             "nothing was written"
         ) from None
+
+
+def env_requirements(meta: dict) -> list[str]:
+    """The pinned env packages of a dataset (``minatar==1.0.15``): Minari's ``requirements``,
+    which its ``recover_environment`` checks against what is installed."""
+    versions = meta.get("versions")
+    versions = versions if isinstance(versions, dict) else {}
+    return [f"{k}=={v}" for k, v in sorted(versions.items())
+            if k not in CORE_PACKAGES and isinstance(k, str) and isinstance(v, str)]
 
 
 def _move_into_place(staged: Path, root: Path, target: str) -> None:
@@ -458,5 +469,18 @@ def _metadata(mds, minari_id: str) -> dict:
     if spec is not None:
         meta["env_id"] = spec.id
         meta["env_spec"] = spec.to_json()
+    pins = _pinned(info.get("requirements"))
+    if pins:  # what an offbench export recorded as the env's package versions
+        meta["versions"] = pins
     meta["source"] = f"minari:{minari_id}"
     return meta
+
+
+def _pinned(requirements) -> dict[str, str]:
+    """``{name: version}`` of the exact (``name==version``) pins among Minari's requirements."""
+    out = {}
+    for req in requirements if isinstance(requirements, list) else []:
+        name, sep, pin = req.partition("==") if isinstance(req, str) else ("", "", "")
+        if sep and name.strip() and pin.strip() and "," not in pin:
+            out[name.strip()[:64]] = pin.strip()[:64]
+    return out
