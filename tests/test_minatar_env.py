@@ -107,16 +107,22 @@ def test_the_time_limit_ends_an_episode_the_game_would_not(minatar, monkeypatch)
 
 @pytest.mark.parametrize("env_id", ["offbench/MinAtar-Asterix-v0", "offbench/MinAtar-Seaquest-v0"])
 def test_a_seed_fixes_the_episodes_whatever_came_before(env_id, minatar):
-    a, b = make_env(env_id), make_env(env_id)
-    _rollout(b, 99, 300)  # b has a history (and a last action sticky actions may repeat)
-    first, second = _rollout(a, 7, 600), _rollout(b, 7, 600)
-    np.testing.assert_array_equal(first[0], second[0])
-    np.testing.assert_array_equal(first[1], second[1])
-    assert first[2] == second[2]
-    other = _rollout(a, 8, 600)
-    assert other[0].shape != first[0].shape or not np.array_equal(other[0], first[0])
-    a.close()
-    b.close()
+    used = make_env(env_id)
+    for seed in range(40):
+        # a history ending in a move: MinAtar keeps its last action across its own resets,
+        # and a sticky first step (p = 0.1) would repeat it
+        used.reset(seed=1000 + seed)
+        for _ in range(5):
+            used.step(used.action_space.n - 1)
+        fresh = make_env(env_id)
+        first, again = _rollout(fresh, seed, 30), _rollout(used, seed, 30)
+        fresh.close()
+        np.testing.assert_array_equal(first[0], again[0], err_msg=f"seed {seed}")
+        np.testing.assert_array_equal(first[1], again[1], err_msg=f"seed {seed}")
+        assert first[2] == again[2]
+    other = _rollout(used, 8, 600)
+    assert not np.array_equal(other[0][:300], _rollout(used, 7, 600)[0][:300])
+    used.close()
 
 
 def _collect_recipe(command: str, steps: int, home: Path, monkeypatch) -> str:

@@ -120,14 +120,18 @@ def test_non_binary_observations_keep_the_unpacked_version_1_layout():
             assert dict(f["observations"].attrs) == {}
 
 
-def test_a_committed_unpacked_dataset_is_rewritten_byte_for_byte():
-    did = "offbench/minigrid-fourrooms/random-v0"  # uint8 images, the nearest to MinAtar's
-    path = mirror.bundled_mirror() / catalog.load_catalog()[did]["files"]["data.h5"]["path"]
-    arrays, meta, _, _ = read_checked(path)
+def test_every_committed_dataset_is_rewritten_byte_for_byte():
+    # The writer that packs MinAtar's observations writes each bundled (unpacked) dataset
+    # exactly as it was published: their sha256s in the catalog stay true.
+    entries = catalog.load_catalog()
     out = store.offbench_home() / "rewritten.h5"
     out.parent.mkdir(parents=True)
-    write_h5(out, arrays, meta)
-    assert out.read_bytes() == path.read_bytes()
+    for did, entry in entries.items():
+        path = mirror.bundled_mirror() / entry["files"]["data.h5"]["path"]
+        arrays, meta, _, _ = read_checked(path)
+        write_h5(out, arrays, meta)
+        assert out.read_bytes() == path.read_bytes(), did
+    assert len(entries) >= 27
 
 
 def _copy_of(did, path):

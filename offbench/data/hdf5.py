@@ -92,7 +92,9 @@ def write_h5(path: Path, arrays: dict[str, np.ndarray], metadata: dict[str, Any]
             packed = pack and name in OBSERVATION_ARRAYS
             stored = pack_bits(a) if packed else a
             chunks = (min(_CHUNK_ROWS, max(1, stored.shape[0])),) + stored.shape[1:]
-            dset = f.create_dataset(
+            # No handle kept: an array left open while the next is created moves HDF5's
+            # allocations, and so would change the bytes of every unpacked file.
+            f.create_dataset(
                 name,
                 data=stored,
                 chunks=chunks,
@@ -102,8 +104,8 @@ def write_h5(path: Path, arrays: dict[str, np.ndarray], metadata: dict[str, Any]
                 track_times=False,
             )
             if packed:
-                dset.attrs["packing"] = PACKING
-                dset.attrs["unpacked_shape"] = np.asarray(a.shape[1:], dtype=np.int64)
+                f[name].attrs["packing"] = PACKING
+                f[name].attrs["unpacked_shape"] = np.asarray(a.shape[1:], dtype=np.int64)
     finish_file(path)
 
 
