@@ -140,5 +140,7 @@ def test_importing_offbench_first_registers_once_and_the_hook_stands_aside():
               _offbench_gym_hook.GymnasiumHook in sys.meta_path)
     """, REPO, "-W", "error")
     assert out.split() == ["['offbench/GridWorld-4x8-rowcol-v0',", "'offbench/GridWorld-4x8-v0',",
+                           *(f"'offbench/MinAtar-{game}-v0'," for game in (
+                               "Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")),
                            "'offbench/MiniGrid-DoorKey-5x5-image-v0',",
                            "'offbench/MiniGrid-FourRooms-image-v0']", "False"]
