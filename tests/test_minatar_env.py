@@ -11,6 +11,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import h5py
+import minari
 import numpy as np
 import pytest
 
@@ -18,6 +19,7 @@ import offbench
 from offbench.collect import collect
 from offbench.data import store
 from offbench.data.integrity import check_dataset
+from offbench.data.minari_io import export_to_minari, load_minari, local_minari_ids
 from offbench.envs import MINATAR_GAMES, MissingExtraError, make_env
 from offbench.envs.extras import extra_for
 from offbench.envs.minatar import STICKY_ACTION_PROB, TIME_LIMIT
@@ -200,3 +202,16 @@ def test_without_minatar_a_dataset_loads_but_evaluating_it_is_one_line(tmp_path,
             "--eval-every", "10", "--eval-episodes", "1", "--out", str(tmp_path),
             "--set", "hidden=16", "--set", "batch_size=8", "--quiet")
     one_line_error(r, "pip install 'offbench[minatar]'")
+    # Minari makes the env of a dataset it writes: the same line, nothing written
+    one_line_error(run("datasets", "export", did, "--to-minari"), "pip install 'offbench[minatar]'")
+    assert local_minari_ids() == []
+
+
+def test_a_minatar_dataset_exported_to_minari_names_its_env_and_minatar(minatar):
+    ds = offbench.load_dataset(collect(BREAKOUT, "random", 200, 0, "t/minatar-breakout/r-v0"))
+    mid = export_to_minari(ds, "offbench/minatar-breakout-export-v0")
+    back = load_minari(mid)
+    np.testing.assert_array_equal(back.observations, ds.observations)
+    assert back.metadata["env_id"] == BREAKOUT
+    assert back.metadata["versions"] == {"minatar": version("minatar")}
+    assert minari.load_dataset(mid).recover_environment().observation_space == ds.observation_space

@@ -9,6 +9,7 @@ import json
 
 import gymnasium as gym
 import h5py
+import minari
 import numpy as np
 import pytest
 
@@ -214,8 +215,8 @@ def test_the_size_cap_counts_packed_observations_unpacked():
 
 def test_a_packed_dataset_round_trips_through_minari_and_back_into_the_store():
     arrays = binary_arrays()
-    did = save(arrays=arrays, env_id="offbench/MinAtar-Breakout-v0",
-               versions={"offbench": "0.1.0", "minatar": "1.0.15"})
+    # no env_id: Minari would make the env, which needs minatar (test_minatar_env covers it)
+    did = save(arrays=arrays, versions={"offbench": "0.1.0", "minatar": "1.0.15"})
     ds = offbench.load_dataset(did)
     mid = export_to_minari(ds, "offbench/minatar-binary-export-v0")
     back = load_minari(mid)
@@ -224,8 +225,6 @@ def test_a_packed_dataset_round_trips_through_minari_and_back_into_the_store():
                  "truncations", "episode_starts"):
         np.testing.assert_array_equal(getattr(back, name), getattr(ds, name), err_msg=name)
     assert back.metadata["versions"] == {"minatar": "1.0.15"}  # Minari's requirements
-    import minari
-
     assert minari.load_dataset(mid).storage.metadata["requirements"] == ["minatar==1.0.15"]
     # and into offbench's store again: packed again, the same content
     again = {"observations": back.observations, "actions": back.actions,

@@ -225,6 +225,8 @@ def _create(target: str, buffers: list, ds: Dataset, refs: dict) -> None:
         )
     except OSError:
         raise  # a full or read-only disk: the CLI says so in one line
+    except OffbenchError:
+        raise  # Minari makes the env: ours already says what is wrong (an extra to install)
     except Exception as exc:  # Minari's own checks of ids, spaces and episodes
         raise InvalidInputError(
             f"Minari refused to write {target} from {ds.id} ({type(exc).__name__}: {exc}); "
