@@ -12,7 +12,7 @@ from collections.abc import Collection
 # `offbench eval`'s flags; a setting without a flag of its own is asked for with --set.
 FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
          "eval_episodes": "--eval-episodes", "log_every": "--set log_every",
-         "precision": "--precision"}
+         "precision": "--precision", "final_eval_episodes": "--set final_eval_episodes"}
 
 
 def flag_for(name: str, command_flags: Collection[str] | None = None) -> str:

@@ -5,6 +5,8 @@ runs (plain folders or packed archives) for reports.
     files       names (CONFIG, METRICS, EVALS, CHECKPOINT, SUMMARY, TB_DIR), run_path,
                 the lock, JSON(L) reading and writing, completeness
     settings    the run protocol's fields as a run records them, and their flags
+    scores      a run's scores from its evaluations (final, last-3 mean, best, final eval)
+    machine     the CPU a run trained on (model, vector extensions)
     checkpoint  the checkpoint format (torch)
     reuse       reuse / resume / overwrite decisions
     group       RunGroup, the writer of a training session's folders; provenance
@@ -47,7 +49,14 @@ from offbench.runs.files import (
     write_json,
     write_run_files,
 )
-from offbench.runs.group import RunGroup, git_commit, provenance, stop_when_orphaned
+from offbench.runs.group import (
+    RunGroup,
+    git_commit,
+    provenance,
+    recorded_protocol_fields,
+    stop_when_orphaned,
+)
+from offbench.runs.machine import machine, parse_cpuinfo
 from offbench.runs.reuse import (
     can_resume,
     check_reusable,
@@ -60,7 +69,17 @@ from offbench.runs.reuse import (
     standing,
 )
 from offbench.runs.schema import RunFileError, RunIds, check_run, damage, folder_files, folder_seed
-from offbench.runs.settings import COMPARED, MAX_SEEDS, PROTOCOL_KEYS, spelled
+from offbench.runs.scores import (
+    BEST_NOTE,
+    LAST_K,
+    SCORE_RULES,
+    best_of,
+    final_eval_record,
+    last_mean,
+    rule_score,
+    summary_scores,
+)
+from offbench.runs.settings import COMPARED, DEFAULTS, MAX_SEEDS, PROTOCOL_KEYS, spelled
 from offbench.runs.store import (
     ARCHIVE_SUFFIX,
     INDEX,
@@ -88,13 +107,16 @@ from offbench.runs.store import (
 __all__ = [
     "ARCHIVE_SUFFIX",
     "Archive",
+    "BEST_NOTE",
     "CHECKPOINT",
     "COMPARED",
     "CONFIG",
+    "DEFAULTS",
     "EVALS",
     "History",
     "INDEX",
     "IndexEntry",
+    "LAST_K",
     "LOCK",
     "MAX_FILE_BYTES",
     "MAX_SEEDS",
@@ -107,6 +129,7 @@ __all__ = [
     "RunFiles",
     "RunGroup",
     "RunIds",
+    "SCORE_RULES",
     "SUMMARY",
     "StoredRun",
     "TB_DIR",
@@ -114,6 +137,7 @@ __all__ = [
     "archive_members",
     "archive_paths",
     "archived_runs",
+    "best_of",
     "can_resume",
     "check_reusable",
     "check_run",
@@ -121,6 +145,7 @@ __all__ = [
     "damage",
     "damaged",
     "ensure_writable",
+    "final_eval_record",
     "folder_files",
     "folder_runs",
     "folder_seed",
@@ -128,13 +153,16 @@ __all__ = [
     "has_file",
     "has_run_files",
     "is_complete",
+    "last_mean",
     "load_agent",
     "load_archive",
     "load_checkpoint",
     "locked",
+    "machine",
     "missing_seeds",
     "pack_bytes",
     "parse_archive",
+    "parse_cpuinfo",
     "parse_jsonl",
     "protocol_difference",
     "provenance",
@@ -144,17 +172,20 @@ __all__ = [
     "read_regular",
     "read_run_files",
     "recorded_protocol",
+    "recorded_protocol_fields",
     "resume_point",
     "run_difference",
     "run_file",
     "run_json",
     "run_path",
+    "rule_score",
     "run_record",
     "save_checkpoint",
     "spelled",
     "standing",
     "stop_when_orphaned",
     "stored_runs",
+    "summary_scores",
     "write_index",
     "write_json",
     "write_run_files",

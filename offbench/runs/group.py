@@ -49,7 +49,10 @@ from offbench.runs.files import (
     read_jsonl,
     write_json,
 )
+from offbench.runs.machine import machine
 from offbench.runs.reuse import check_same_run
+from offbench.runs.scores import summary_scores
+from offbench.runs.settings import DEFAULTS
 
 # Set in worker processes: a worker whose parent died stops at its next log point.
 _PARENT_PID: int | None = None
@@ -80,9 +83,30 @@ def git_commit() -> str | None:
         return None
 
 
+def recorded_protocol_fields(protocol: Any) -> dict[str, Any]:
+    """The run protocol as ``config.json`` records it: a setting that is off (v1's
+    ``final_eval_episodes = 0``) is left out, so a v1 run's record is what it always was
+    and a reader takes a missing one as off (:data:`offbench.runs.settings.DEFAULTS`)."""
+    fields = dataclasses.asdict(protocol)
+    for key, off in DEFAULTS.items():
+        if fields.get(key) == off:
+            del fields[key]
+    return fields
+
+
+def _score_text(protocol: Any) -> str:
+    text = "final = last evaluation; normalized = 100 (R - ref_min) / (ref_max - ref_min)"
+    episodes = getattr(protocol, "final_eval_episodes", 0)
+    if episodes:
+        text += (f"; final_eval = one evaluation of {episodes} episodes after the last "
+                 "update, on starts no curve evaluation used, apart from the curve")
+    return text
+
+
 def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
                env_id: str) -> dict[str, Any]:
-    """What ``config.json`` records: the agent config and the run protocol, kept apart."""
+    """What ``config.json`` records: the agent config and the run protocol, kept apart,
+    and the machine it starts on."""
     return {
         "algo": algo,
         "algo_class": f"{agent_cls.__module__}:{agent_cls.__qualname__}",
@@ -95,14 +119,14 @@ def provenance(algo: str, agent_cls: type, config: Any, protocol: Any, dataset,
             "episodes": dataset.num_episodes,
         },
         "protocol": {
-            **dataclasses.asdict(protocol),
+            **recorded_protocol_fields(protocol),
             "eval_seed": eval_seed(config.seed),
             "policy": "greedy (agent.act)",
             "vectorization": "first episode of each of eval_episodes seeded sub-envs",
             "stacking": "a seed's numbers do not depend on the seeds stacked with it",
-            "score": "final = last evaluation; "
-                     "normalized = 100 (R - ref_min) / (ref_max - ref_min)",
+            "score": _score_text(protocol),
         },
+        "machine": machine(),
         "offbench_version": __version__,
         "git_commit": git_commit(),
         "versions": {"python": platform.python_version(), "torch": torch.__version__,
@@ -307,13 +331,17 @@ class RunGroup:
     def summaries(self) -> list[dict[str, Any]]:
         return [read_json(d / SUMMARY) for d in self.dirs]
 
-    def finish(self, dataset) -> list[dict[str, Any]]:
-        """Write each seed's ``summary.json`` (last: a run without it is incomplete)."""
+    def finish(self, dataset, final_evals: list[dict[str, Any]] | None = None
+               ) -> list[dict[str, Any]]:
+        """Write each seed's ``summary.json`` (last: a run without it is incomplete), with
+        its final evaluation apart from the curve when the protocol has one."""
         self._adapters()  # a resumed run with nothing left to train still gets its files
         self._close_loggers()  # complete before the summary says the run is
         out, n, t = [], self.protocol.num_updates, self.times
         ups = n / t["train"] if t["train"] > 0 else None
-        for cfg, run_dir, best in zip(self.configs, self.dirs, self.bests, strict=True):
+        finals = final_evals or [None] * len(self.dirs)
+        for cfg, run_dir, best, final_eval in zip(self.configs, self.dirs, self.bests, finals,
+                                                  strict=True):
             evals = read_jsonl(run_dir / EVALS, strict=True)
             if not evals or best is None:
                 raise damaged(run_dir / EVALS, "no evaluation recorded")
@@ -331,6 +359,8 @@ class RunGroup:
                 "train_time_s": t["train"], "eval_time_s": t["eval"],
                 "pretrain_time_s": t["pretrain"], "wall_time_s": sum(t.values()),
                 "session_wall_time_s": self.session_s(), "resumed_from": self.resumed_from,
+                **summary_scores(evals), "machine": machine(),
+                **({"final_eval": final_eval} if final_eval is not None else {}),
             }
             write_json(run_dir / SUMMARY, summary)
             out.append(summary)

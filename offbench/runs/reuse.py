@@ -25,7 +25,7 @@ from offbench.runs.files import (
     read_json,
     run_path,
 )
-from offbench.runs.settings import COMPARED, PROTOCOL_KEYS, spelled
+from offbench.runs.settings import COMPARED, DEFAULTS, PROTOCOL_KEYS, spelled
 from offbench.runs.store import has_file, run_json
 
 
@@ -119,6 +119,7 @@ def _identity(algo: Any, config: dict, protocol: dict, dataset: dict | None = No
     out = {"algo": algo}
     if dataset is not None:
         out.update({"dataset": dataset["id"], "dataset sha256": dataset["sha256"]})
+    protocol = {**DEFAULTS, **protocol}  # a field a run does not record was off
     out.update({k: v for k, v in protocol.items() if k in PROTOCOL_KEYS and k != "num_updates"})
     out.update({k: v for k, v in sorted(config.items()) if k not in PROTOCOL_KEYS})
     return json.loads(json.dumps(out, default=str))
@@ -150,6 +151,7 @@ def recorded_protocol(run_dir: Path) -> dict[str, Any]:
     if isinstance(summary, dict) and summary.get("num_updates") is not None:
         proto["num_updates"] = summary["num_updates"]
     proto.setdefault("precision", "fp32")
+    proto = {**DEFAULTS, **proto}
     return {k: proto.get(k) for k in COMPARED}
 
 

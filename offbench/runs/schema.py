@@ -126,7 +126,38 @@ def _check_protocol_fields(obj: dict, where: str) -> None:
     _optional_number(obj, "num_updates", where, 1, MAX_UPDATES, True)
     _optional_number(obj, "eval_every", where, 1, MAX_UPDATES, True)
     _optional_number(obj, "eval_episodes", where, 1, MAX_EPISODES, True)
+    _optional_number(obj, "final_eval_episodes", where, 0, MAX_EPISODES, True)
     _optional_text(obj, ("precision",), where)
+
+
+def _check_machine(obj: dict, where: str) -> None:
+    """The machine a run records (runs from before it was recorded have none)."""
+    found = _optional_dict(obj, "machine", where)
+    _optional_text(found, ("cpu", "arch", "torch_cpu_capability"), f"{where}machine.")
+    flags = found.get("cpu_flags")
+    if flags is not None and not (isinstance(flags, list)
+                                  and all(isinstance(f, str) for f in flags)):
+        raise RunFileError(f"{where}machine.cpu_flags is {_show(flags)}, not a list of names")
+
+
+def _check_final_eval(summary: dict, where: str) -> None:
+    """The final evaluation apart from the curve, where the protocol asked for one."""
+    final = _optional_dict(summary, "final_eval", where)
+    if not final:
+        return
+    at = f"{where}final_eval."
+    _number(final.get("update"), f"{at}update", 0, MAX_UPDATES, True)
+    _number(final.get("episodes"), f"{at}episodes", 1, MAX_EPISODES, True)
+    _number(final.get("mean_return"), f"{at}mean_return", -MAX_ABS_SCORE, MAX_ABS_SCORE)
+    for key in ("stderr", "normalized_stderr"):
+        _optional_number(final, key, at, 0, MAX_ABS_SCORE)
+    _optional_number(final, "normalized", at, -MAX_ABS_SCORE, MAX_ABS_SCORE)
+    returns = final.get("returns")
+    if not isinstance(returns, list) or len(returns) != final["episodes"]:
+        raise RunFileError(f"{at}returns is {_show(returns)}, not its {final['episodes']} "
+                           "episodes' returns")
+    for r in returns:
+        _number(r, f"{at}returns", -MAX_ABS_SCORE, MAX_ABS_SCORE)
 
 
 def check_config(config: Any) -> dict[str, Any]:
@@ -148,6 +179,7 @@ def check_config(config: Any) -> dict[str, Any]:
         _optional_number(dataset, key, f"{where}dataset.", -MAX_ABS_SCORE, MAX_ABS_SCORE)
     _optional_text(config, ("dataset_id", "dataset_sha256", "algo_class", "offbench_version",
                             "git_commit"), where)
+    _check_machine(config, where)
     return config
 
 
@@ -168,7 +200,11 @@ def check_summary(summary: Any) -> dict[str, Any]:
     for key in ("seed_updates_per_s", "updates_per_s"):
         _optional_number(summary, key, where, 0, MAX_RATE)
     _optional_number(summary, "wall_time_s", where, 0, MAX_SECONDS)
+    for key in ("final_last3_return", "final_last3_normalized"):
+        _optional_number(summary, key, where, -MAX_ABS_SCORE, MAX_ABS_SCORE)
     _optional_text(summary, ("dataset_id", "dataset_sha256"), where)
+    _check_machine(summary, where)
+    _check_final_eval(summary, where)
     return summary
 
 

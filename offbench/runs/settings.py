@@ -15,9 +15,13 @@ from offbench.flags import own_flag
 # More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
 MAX_SEEDS = 1000
 # The protocol fields config.json records (num_updates aside, a resume may extend it).
-PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision")
+PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision",
+                 "final_eval_episodes")
 # The protocol fields a score depends on (log_every only thins the metrics log).
-COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision")
+COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision", "final_eval_episodes")
+# What a run means by a protocol field it does not record: the field was off (runs from
+# before it existed, and v1 runs, which leave it out).
+DEFAULTS = {"final_eval_episodes": 0}
 
 
 def spelled(name: str, value: Any) -> str:

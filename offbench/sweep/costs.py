@@ -107,8 +107,9 @@ def recorded_eval_s(records: Iterable[dict[str, Any]]) -> dict[str, float]:
     for r in records:
         try:
             evals = math.ceil(r["num_updates"] / r["eval_every"])
+            episodes = evals * r["eval_episodes"] + (r.get("final_eval") or {}).get("episodes", 0)
             found.setdefault(r["dataset_id"], []).append(
-                r["eval_time_s"] / (evals * r["eval_episodes"] * (r.get("stacked_seeds") or 1)))
+                r["eval_time_s"] / (episodes * (r.get("stacked_seeds") or 1)))
         except (KeyError, TypeError, ZeroDivisionError):
             continue  # an old or damaged run: the calibration stands alone there
     return {d: statistics.median(v) for d, v in found.items()}
@@ -134,7 +135,7 @@ def cell_seconds(cell: Cell, cal: Calibration, recorded: dict[str, float]) -> fl
     per_episode = recorded.get(cell.dataset, cal.eval_s[cell.algo])
     evals = math.ceil(proto.num_updates / proto.eval_every)
     return (cal.fixed_s[cell.algo] + proto.num_updates * k * cal.update_s[cell.algo]
-            + evals * proto.eval_episodes * k * per_episode)
+            + (evals * proto.eval_episodes + proto.final_eval_episodes) * k * per_episode)
 
 
 def wall_seconds(cells: list[Cell], cal: Calibration, slots: int,

@@ -33,7 +33,7 @@ from offbench.envs.evaluate import (
     make_eval_env,
 )
 from offbench.errors import DivergedError, OffbenchError
-from offbench.runs import RunGroup, provenance
+from offbench.runs import RunGroup, final_eval_record, provenance
 from offbench.train import progress
 from offbench.train.precision import autocast, check_supported
 from offbench.train.protocol import RunProtocol
@@ -110,7 +110,7 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
             envs.close()
         if stop is not None and stop < protocol.num_updates:
             return []
-        return group.finish(dataset)
+        return group.finish(dataset, final_evaluation(stack.agent, group, dataset, env_id))
 
 
 def _build(agent_cls, dataset, group: RunGroup):
@@ -197,7 +197,7 @@ def _optimise(stack, data: Transitions, generators: list, group: RunGroup, envs,
             metrics = agent.update(data.sample(batch_size, generators))
         for k, v in metrics.items():
             sums[k] = sums[k] + v if k in sums else v
-        is_eval = u % protocol.eval_every == 0 or u == n
+        is_eval = protocol.evaluates_at(u)
         if not (is_eval or u % protocol.log_every == 0):
             continue
         group.log(u, _records(sums, u - tick_u, len(generators)))
@@ -212,6 +212,27 @@ def _optimise(stack, data: Transitions, generators: list, group: RunGroup, envs,
             group.checkpoint(u, stack.seed_states(), generators)
         report({"updates": u - tick_u, "seeds": len(generators), "last_eval": means})
         tick, tick_u = time.perf_counter(), u
+
+
+def final_evaluation(agent, group: RunGroup, dataset, env_id: str
+                     ) -> list[dict[str, Any]] | None:
+    """The protocol's final evaluation of every seed, after its last update and apart
+    from the curve (None when ``final_eval_episodes`` is 0). Run when the group finishes,
+    so a run resumed from its last checkpoint evaluates the same agent on the same starts."""
+    protocol = group.protocol
+    episodes = protocol.final_eval_episodes
+    if not episodes:
+        return None
+    t = time.perf_counter()
+    seeds = [eval_seed(c.seed) + protocol.final_eval_offset() for c in group.configs]
+    envs = make_eval_env(env_id, episodes * len(seeds), **env_kwargs_of(dataset))
+    try:
+        returns = evaluate_stacked(agent, envs, seeds, who=f"agent {group.algo}")
+    finally:
+        envs.close()
+    group.times["eval"] += time.perf_counter() - t
+    return [final_eval_record(protocol.num_updates, r, s, dataset.normalize_score)
+            for r, s in zip(returns, seeds, strict=True)]
 
 
 def check_q_values(agent, probe: torch.Tensor, group: RunGroup, update: int) -> None:

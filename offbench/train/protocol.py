@@ -39,9 +39,24 @@ class RunProtocol:
     log_every: int = option(100, f"updates averaged per {METRICS} line", lo=1)
     # "bf16": mixed precision (offbench.train.precision)
     precision: str = option("fp32", "fp32 or bf16", check=_check_precision)
+    # Protocol v2's score apart from the curve; 0 (v1): none, and config.json omits it.
+    final_eval_episodes: int = option(
+        0, "greedy episodes of one final evaluation after the last update, recorded apart "
+        "from the curve with its standard error (0: none)", lo=0, hi=MAX_EVAL_EPISODES)
 
     def __post_init__(self) -> None:
         validate(self)
+
+    # The evaluation schedule, owned here: the train loop asks, the planner of pieces
+    # cuts at the same points (every eval_every updates), the schema checks the last one.
+    def evaluates_at(self, update: int) -> bool:
+        """Whether the curve has an evaluation (and a checkpoint) after ``update``."""
+        return update % self.eval_every == 0 or update == self.num_updates
+
+    def final_eval_offset(self) -> int:
+        """Where the final evaluation's starts begin past a run's first evaluation seed:
+        right after the curve's ``eval_episodes``, so it replays none of their starts."""
+        return self.eval_episodes
 
     @classmethod
     def split(cls, overrides: dict[str, Any] | None) -> tuple[RunProtocol, dict[str, Any]]:
