@@ -79,6 +79,11 @@ def build_cmd(
     no_site: Annotated[bool, typer.Option("--no-site", help="Skip the website (<out>/site/)."
                                           )] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
+    score: Annotated[str | None, typer.Option(
+        "--score", help="Protocol v2's headline score: last (the last evaluation) or last3 "
+        "(the mean of the last 3); its tables also list every rule, the best and the final "
+        "evaluation per seed. Default: the rule of the tables in --out (v1's tables where "
+        "they have none).")] = None,
 ) -> None:
     """Rebuild per-dataset tables (.md/.csv/.json), curves (.png), README.md
     and the website <out>/site/ (open site/index.html, or `offbench
@@ -93,7 +98,7 @@ def build_cmd(
     (the committed runs, your tables elsewhere).
     """
     result = build_leaderboards(runs, out, datasets=_split(datasets) or None, window=window, reps=reps,
-                                curves=not no_curves, allow_mixed=allow_mixed)
+                                curves=not no_curves, allow_mixed=allow_mixed, score=score)
     if not no_site:
         result["site"] = build_site(runs, result["out"], window=window, reps=reps)
     if json_out:

@@ -204,7 +204,8 @@ def _build_tables(proto, only_named: bool) -> dict[str, Any]:
         q_excluded += doc["excluded"]
         qerror.append(did)
     built = build_leaderboards(proto.runs, proto.tables, window=proto.window,
-                               datasets=list(proto.datasets) if only_named else None)
+                               datasets=list(proto.datasets) if only_named else None,
+                               score=proto.score)
     site = build_site(proto.runs, built["out"], window=proto.window)  # as leaderboard build
     return {"out": str(proto.tables), "qerror": qerror, "qerror_kept": kept,
             "leaderboards": built["datasets"], "written": len(built["written"]),

@@ -38,7 +38,7 @@ from offbench.report import stats
 from offbench.report.folders import REGENERATE, claim_folder, tables_folder
 from offbench.report.protocols import check_like_for_like
 from offbench.report.runs_index import Run, RunIndex, dataset_folder, scan_runs
-from offbench.runs import SUMMARY
+from offbench.runs import BEST_NOTE, LAST_K, SCORE_RULES, SUMMARY
 
 KIND = "offbench-leaderboard/1"
 README = "README.md"
@@ -54,6 +54,19 @@ STATS_NOTE = (
     "95% CI: percentile bootstrap, {reps} resamples of seeds, RNG seed {seed}. "
     "Best = best evaluation of each seed (secondary, optimistic)."
 )
+# Protocol v2 (a build given a score rule) says which rule the headline is, and what the
+# columns that v1 tables never had mean. A build without a rule writes v1's tables.
+RULE_WORDS = {"last": "the last evaluation",
+              "last3": f"the mean of the last {LAST_K} evaluations' mean returns (all of "
+                       f"them in a run with fewer)"}
+STATS_NOTE_V2 = (
+    "Final score (protocol score = \"{rule}\") = {final} of each seed. mean ± std: sample "
+    "std (ddof=1) over seeds. IQM: mean of the middle 50% of seeds (fractional weights at "
+    "the quartiles). 95% CI: percentile bootstrap, {reps} resamples of seeds, RNG seed "
+    "{seed}. Best = best evaluation of each seed (secondary; " + BEST_NOTE + "). Final "
+    "eval = one evaluation of many episodes after the last update, on starts no curve "
+    "evaluation used, recorded apart from the curve; se = its standard error over episodes."
+)
 THROUGHPUT_NOTE = (
     "seed-updates/s = gradient updates summed over the row's seeds, per second of "
     "training time (evaluation and pre-training excluded; worker processes that ran side "
@@ -65,6 +78,20 @@ CURVES_NOTE = (
     "and the last point is the final score), then the mean over seeds with a shaded 95% "
     "bootstrap CI; dots: the raw (unsmoothed) mean over seeds at each evaluation."
 )
+
+
+def stats_note(reps: int, seed: int, rule: str | None = None) -> str:
+    """The statistics line of a table: v1's (``rule`` None) or v2's for ``rule``."""
+    if rule is None:
+        return STATS_NOTE.format(reps=reps, seed=seed)
+    return STATS_NOTE_V2.format(reps=reps, seed=seed, rule=rule, final=RULE_WORDS[rule])
+
+
+def check_rule(rule: str | None) -> None:
+    """Refuse a score rule that is not one of :data:`offbench.runs.SCORE_RULES`."""
+    if rule is not None and rule not in SCORE_RULES:
+        raise InvalidInputError(f"--score must be one of {', '.join(SCORE_RULES)} (the "
+                                f"headline score of protocol v2), got {rule!r}")
 
 
 def slug(dataset_id: str) -> str:
@@ -137,10 +164,51 @@ def score_kind(runs: list[Run]) -> str:
     return "normalized" if runs and all(r.final_normalized is not None for r in runs) else "return"
 
 
+def score_stats(values: list[float | None], reps: int, seed: int) -> dict[str, Any]:
+    """mean, std, IQM [95% CI] and every seed's value of one score (None: missing)."""
+    have = [v for v in values if v is not None]
+    out: dict[str, Any] = {"mean": None, "std": None, "iqm": None, "iqm_ci": [None, None],
+                           "per_seed": [_r(v) for v in values]}
+    if have:
+        m, s = stats.mean_std(have)
+        lo, hi = stats.stratified_bootstrap_ci(have, stats.iqm, reps=reps, seed=seed)
+        out.update(mean=_r(m), std=_r(s), iqm=_r(stats.iqm(have)), iqm_ci=[_r(lo), _r(hi)])
+    return out
+
+
+def final_eval_column(runs: list[Run], kind: str, reps: int, seed: int
+                      ) -> dict[str, Any] | None:
+    """The final evaluations apart from the curve, when every seed of the row has one."""
+    finals = [r.final_eval for r in runs]
+    key, err = ("normalized", "normalized_stderr") if kind == "normalized" else \
+        ("mean_return", "stderr")
+    if any(f is None or f.get(key) is None for f in finals):
+        return None
+    errors = [f.get(err) for f in finals]
+    known = [e for e in errors if e is not None]
+    return {**score_stats([f[key] for f in finals], reps, seed),
+            "episodes": _unique(f["episodes"] for f in finals),
+            "stderr_per_seed": [_r(e) for e in errors],
+            "stderr_mean": _r(float(np.mean(known))) if known else None}
+
+
+def v2_columns(runs: list[Run], kind: str, reps: int, seed: int) -> dict[str, Any]:
+    """What a v2 row has beside the headline: both score rules and the best evaluation
+    per seed, and the final evaluation (None: the runs have none)."""
+    best = score_stats([r.best(kind) for r in runs], reps, seed)
+    return {"final_last": score_stats([r.score(kind, "last") for r in runs], reps, seed),
+            "final_last3": score_stats([r.score(kind, "last3") for r in runs], reps, seed),
+            "best": {**best, "update_per_seed": [r.best_update for r in runs]},
+            "final_eval": final_eval_column(runs, kind, reps, seed)}
+
+
 def algo_row(algo: str, runs: list[Run], kind: str, out: Path, reps: int,
-             seed: int) -> dict[str, Any]:
-    """One leaderboard row: final score statistics over the seeds of one algorithm."""
+             seed: int, rule: str | None = None) -> dict[str, Any]:
+    """One leaderboard row: final score statistics over the seeds of one algorithm
+    (``rule``: v2's headline and columns; None: v1's row, as it always was)."""
     finals = [r.final_normalized if kind == "normalized" else r.final_return for r in runs]
+    if rule is not None:
+        finals = [r.score(kind, rule) for r in runs]
     bests = [b for b in (r.best_normalized if kind == "normalized" else r.best_return
                          for r in runs) if b is not None]
     raw = [r.final_return for r in runs]
@@ -150,7 +218,7 @@ def algo_row(algo: str, runs: list[Run], kind: str, out: Path, reps: int,
     bm, bs = stats.mean_std(bests) if bests else (None, None)
     wall = [r.wall_time_s for r in runs if r.wall_time_s is not None]
     group = runs[0].path.parent
-    return {
+    row = {
         "algo": algo,
         "seeds": [r.seed for r in runs],
         "n_seeds": len(runs),
@@ -164,6 +232,9 @@ def algo_row(algo: str, runs: list[Run], kind: str, out: Path, reps: int,
         "configs": Path(os.path.relpath(group, out)).as_posix(),
         "algo_class": _unique(r.config.get("algo_class") for r in runs),
     }
+    if rule is not None:
+        row.update(v2_columns(runs, kind, reps, seed))
+    return row
 
 
 def seed_updates_per_s(runs: list[Run]) -> float | None:
@@ -179,12 +250,13 @@ def seed_updates_per_s(runs: list[Run]) -> float | None:
 
 def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.DEFAULT_REPS,
                 seed: int = stats.DEFAULT_SEED, mixed: str | None = None,
-                window: int = DEFAULT_WINDOW) -> dict[str, Any]:
+                window: int = DEFAULT_WINDOW, rule: str | None = None) -> dict[str, Any]:
     """Everything one dataset's table says, as a JSON-able dict (``mixed``: what
-    ``--allow-mixed`` let through, said in the header)."""
+    ``--allow-mixed`` let through, said in the header; ``rule``: protocol v2's score
+    rule, None for v1's table)."""
     runs = [r for r in index.runs if r.dataset_id == dataset_id]
     kind = score_kind(runs)
-    rows = [algo_row(a, index.select(dataset_id, a), kind, out, reps, seed)
+    rows = [algo_row(a, index.select(dataset_id, a), kind, out, reps, seed, rule)
             for a in index.algos(dataset_id)]
     rows.sort(key=lambda row: (-row["final"]["iqm"], row["algo"]))
     info = index.datasets_info[dataset_id].as_dict()
@@ -197,20 +269,24 @@ def dataset_doc(index: RunIndex, dataset_id: str, out: Path, reps: int = stats.D
     protocols = [r.protocol for r in runs]
     protocol = {key: _unique(p.get(key) for p in protocols)
                 for key in sorted({k for p in protocols for k in p})}
-    return {
+    doc = {
         "kind": KIND,
         "dataset": info,
         "score": kind,
         "protocol": protocol,
         "offbench_versions": _unique(r.config.get("offbench_version") for r in runs),
         "git_commits": _unique(r.config.get("git_commit") for r in runs),
-        "statistics": STATS_NOTE.format(reps=reps, seed=seed),
+        "statistics": stats_note(reps, seed, rule),
         "throughput": THROUGHPUT_NOTE,
         "curves": CURVES_NOTE.format(window=window),
         "mixed_protocols": mixed,
         "rows": rows,
         "excluded": [e.as_dict() for e in index.excluded_for(dataset_id)],
     }
+    if rule is not None:  # v2: the rule, and the CPUs the runs trained on
+        doc.update(score_rule=rule, best_note=BEST_NOTE, machines=_unique(
+            (r.config.get("machine") or {}).get("cpu") for r in runs))
+    return doc
 
 
 def grid_info(dataset_id: str) -> dict[str, Any] | None:
@@ -271,7 +347,7 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
         f"- protocol: {_listing(proto.get('num_updates', []))} updates, evaluation every "
         f"{_listing(proto.get('eval_every', []))} updates with "
         f"{_listing(proto.get('eval_episodes', []))} greedy episodes; "
-        f"final score = last evaluation",
+        f"final score = {_rule_words(doc)}",
         f"- offbench version: {_listing(doc['offbench_versions'])}; "
         f"commit: {_listing(doc['git_commits'])}",
         f"- statistics: {doc['statistics']}",
@@ -300,10 +376,41 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
         )
     if not doc["rows"]:
         lines.append("| (no complete runs) | | | | | | | | |")
+    lines += v2_section(doc)
     lines += ["", f"![learning curves]({table_file(Path(), ds['dataset_id'], 'png')})", "",
               doc["curves"], ""]
     lines += excluded_section(doc["excluded"])
     return "\n".join(lines) + "\n"
+
+
+def _rule_words(doc: dict[str, Any]) -> str:
+    rule = doc.get("score_rule")
+    return "last evaluation" if rule is None else f"{RULE_WORDS[rule]} (score = \"{rule}\")"
+
+
+def _pm(cell: dict[str, Any] | None) -> str:
+    return "-" if cell is None else f"{_fmt(cell['mean'])} ± {_fmt(cell['std'])}"
+
+
+def v2_section(doc: dict[str, Any]) -> list[str]:
+    """A v2 table's second table: each score rule, the best evaluation (optimistic) and
+    the final evaluation apart from the curve; none in a v1 table."""
+    if doc.get("score_rule") is None or not doc["rows"]:
+        return []
+    lines = ["", "Every score rule (mean ± std over seeds; the JSON has each seed's):", "",
+             "| algorithm | last evaluation | last 3 evaluations | best (optimistic, oracle) "
+             "| final eval | final eval se (mean over seeds) | final eval episodes |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for row in doc["rows"]:
+        fe = row.get("final_eval")
+        lines.append(
+            f"| {row['algo']} | {_pm(row['final_last'])} | {_pm(row['final_last3'])} "
+            f"| {_pm(row['best'])} | {_pm(fe)} "
+            f"| {'-' if fe is None else _fmt(fe['stderr_mean'], 2)} "
+            f"| {'-' if fe is None else _listing(fe['episodes'])} |")
+    if doc.get("machines"):
+        lines += ["", f"CPUs the runs trained on: {_listing(doc['machines'])}."]
+    return lines
 
 
 def excluded_section(excluded: list[dict[str, Any]]) -> list[str]:
@@ -326,7 +433,7 @@ def render_csv(doc: dict[str, Any]) -> str:
     """One row per algorithm, flat columns (see ``CSV_COLUMNS``)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
+    writer.writerow(CSV_COLUMNS + (CSV_V2_COLUMNS if doc.get("score_rule") else []))
     for row in doc["rows"]:
         f = row["final"]
         cells = [
@@ -337,8 +444,23 @@ def render_csv(doc: dict[str, Any]) -> str:
             row["final_return"]["std"], row["best"]["mean"], row["best"]["std"],
             row["seed_updates_per_s"], row["wall_time_s"], row["configs"],
         ]
+        cells += v2_cells(doc, row)
         writer.writerow(["" if c is None else c for c in cells])
     return buf.getvalue()
+
+
+# A v2 table's CSV columns after v1's (a v1 table has none of them).
+CSV_V2_COLUMNS = ["score_rule", "final_last_mean", "final_last3_mean", "final_eval_mean",
+                  "final_eval_std", "final_eval_stderr_mean", "final_eval_episodes"]
+
+
+def v2_cells(doc: dict[str, Any], row: dict[str, Any]) -> list[Any]:
+    if doc.get("score_rule") is None:
+        return []
+    fe = row.get("final_eval") or {}
+    return [doc["score_rule"], row["final_last"]["mean"], row["final_last3"]["mean"],
+            fe.get("mean"), fe.get("std"), fe.get("stderr_mean"),
+            " ".join(map(str, fe.get("episodes", [])))]
 
 
 def aggregate(docs: list[dict[str, Any]], reps: int, seed: int) -> dict[str, dict[str, Any]]:
@@ -415,6 +537,8 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
     """The summary across datasets: IQM [95% CI] per algorithm and dataset, plus aggregate
     (``unplaced``: excluded runs in folders that name no dataset, listed with the rest)."""
     docs = sorted(docs, key=lambda d: d["dataset"]["dataset_id"])
+    rules = _unique(d.get("score_rule") for d in docs)
+    rule = rules[0] if rules else None
     agg = aggregate(docs, reps, seed)
     normalized = [d for d in docs if d["score"] == "normalized"]
     algos = sorted({row["algo"] for d in docs for row in d["rows"]},
@@ -427,13 +551,13 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
         "(raw return where a dataset has no reference scores); click a dataset for "
         "mean ± std, seeds, updates, curves and the runs' configs.",
         "",
-        f"Statistics: {STATS_NOTE.format(reps=reps, seed=seed)} The aggregate IQM pools "
+        f"Statistics: {stats_note(reps, seed, rule)} The aggregate IQM pools "
         f"every seed of every dataset with reference scores ({len(normalized)} here), "
         "resampling seeds within each dataset.",
         "",
         f"Regenerate everything (runs, Q-error table, these files): `{REGENERATE}` (the "
         "protocol is that file); only the tables: `offbench leaderboard build "
-        "--runs <its runs folder> --out <this folder>`.",
+        f"--runs <its runs folder> --out <this folder>{_score_flag(rule)}`.",
         "",
         *[f"Submission: {x}" for x in _unique(d.get("label") for d in docs)],
         *([""] if any(d.get("label") for d in docs) else []),
@@ -466,6 +590,10 @@ def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
     return "\n".join(lines) + "\n"
 
 
+def _score_flag(rule: str | None) -> str:
+    return "" if rule is None else f" --score {rule}"
+
+
 def read_docs(out: Path) -> list[dict[str, Any]]:
     """The per-dataset JSON documents already in ``out``."""
     docs = []
@@ -489,9 +617,10 @@ def label_lines(doc: dict[str, Any]) -> list[str]:
 
 
 def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: int, reps: int,
-                  seed: int, mixed: str | None = None, label: str | None = None) -> list[str]:
+                  seed: int, mixed: str | None = None, label: str | None = None,
+                  rule: str | None = None) -> list[str]:
     """One dataset's .json/.csv/.md (and .png) files; returns their names."""
-    doc = dataset_doc(index, did, out, reps, seed, mixed=mixed, window=window)
+    doc = dataset_doc(index, did, out, reps, seed, mixed=mixed, window=window, rule=rule)
     if label:
         doc["label"] = label
     files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc, out)}
@@ -501,6 +630,24 @@ def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: in
     for ext, data in files.items():
         atomic_write(table_file(out, did, ext), data)
     return [table_file(out, did, ext).name for ext in files]
+
+
+def folder_rule(out: Path, todo: list[str], asked: str | None) -> str | None:
+    """The score rule of this build: ``asked``, else that of the tables already in
+    ``out`` (None: v1). The README sums every table there, so a table it keeps that
+    scores by another rule is refused in one line."""
+    kept = [d for d in read_docs(out)
+            if (d.get("dataset") or {}).get("dataset_id") not in todo]
+    found = {d.get("score_rule") for d in kept}
+    if asked is None and len(found) <= 1:
+        return next(iter(found), None)
+    other = sorted(str(r or "v1's last") for r in found - {asked})
+    if other:
+        raise InvalidInputError(
+            f"the tables in {out} score by {' and '.join(other)}"
+            f"{'' if asked is None else f', not --score {asked}'}; rebuild them all with "
+            "one --score (omit --datasets), or pass another --out")
+    return asked
 
 
 def check_protocols(index: RunIndex, todo: list[str], allow_mixed: bool) -> dict[str, str]:
@@ -528,9 +675,13 @@ def build_leaderboards(
     lookup: bool = True,
     allow_mixed: bool = False,
     label: str | None = None,
+    score: str | None = None,
 ) -> dict[str, Any]:
     """Rebuild the leaderboard files of ``datasets`` (default: every dataset with runs).
     ``label``: a submission's, said in each table and the README (``offbench submit``).
+    ``score``: protocol v2's headline rule ('last' or 'last3'), whose tables also carry
+    every rule, the best and the final evaluation per seed; None: the rule of the tables
+    already in ``out``, and v1's tables (the last evaluation, as always) where they have none.
 
     ``out`` defaults to ``<runs>/leaderboard`` (never into a committed leaderboard: see
     :mod:`offbench.report.folders`). The README is rebuilt from every per-dataset JSON in
@@ -544,6 +695,7 @@ def build_leaderboards(
         raise InvalidInputError(
             f"--window must be a number of evaluations from 1 to {MAX_WINDOW}, got {window}")
     stats.check_reps(reps)
+    check_rule(score)
     index = scan_runs(runs, expected_sha=expected_sha, lookup=lookup)
     if not index.runs and not index.excluded:  # an empty summary would hide the mistake
         raise InvalidInputError(
@@ -551,13 +703,14 @@ def build_leaderboards(
             f"`offbench eval --out {runs}` or pass --runs DIR")
     todo = sorted(datasets) if datasets is not None else index.datasets()
     mixed = check_protocols(index, todo, allow_mixed)
+    rule = folder_rule(out, todo, score)
     check_writable(out, keep=[runs])  # after the runs folder is known to exist: out may hold it
     written: list[str] = []
     with locked(out):
         for did in todo:
             if did in index.datasets_info:
                 written += write_dataset(index, did, out, curves, window, reps, seed,
-                                         mixed.get(did), label)
+                                         mixed.get(did), label, rule)
         extra = []
         # Every Q-error table (the committed gridworld-qerror.md matches the pattern too).
         tables = sorted(p.name for p in out.glob(f"*{QERROR_SUFFIX}.md"))

@@ -1,7 +1,8 @@
 """Like-for-like: runs are compared, ranked or scored together only under one protocol.
 
 A run's protocol, for this purpose, is what moves its score: updates, evaluation cadence
-and episodes, precision (runs without one are fp32) and the dataset's sha256. ``log_every``
+and episodes, precision (runs without one are fp32), the final evaluation's episodes
+(runs without one have none) and the dataset's sha256. ``log_every``
 only thins the metrics log and is left out. Runs that differ are refused together unless
 the caller allows mixing, and the refusal names which runs differ and how, e.g.
 ``dql seeds 0-4: 10000 updates; diql seeds 0-4: 3000 updates``.
@@ -16,10 +17,11 @@ from typing import Any
 from offbench.errors import BadProtocolError
 from offbench.flags import flag_for
 from offbench.report.runs_index import Run, algo_folder, scan_runs
-from offbench.runs import COMPARED
+from offbench.runs import COMPARED, DEFAULTS
 from offbench.train.protocol import RunProtocol
 
-KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "dataset_sha256")
+KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "final_eval_episodes",
+        "dataset_sha256")
 # How each command narrows the runs it reads, for the refusals' fixes.
 SELECT = {"compare": "compare fewer --algos", "leaderboard build": "pick --datasets",
           "qerror": "pick --algos and --seeds", "compare --run-missing": "compare fewer --algos"}
@@ -33,6 +35,8 @@ def protocol_of(run: Run) -> dict[str, Any]:
     return {"num_updates": proto.get("num_updates"), "eval_every": proto.get("eval_every"),
             "eval_episodes": proto.get("eval_episodes"),
             "precision": proto.get("precision") or "fp32",
+            # runs without one (v1's) had no final evaluation
+            "final_eval_episodes": proto.get("final_eval_episodes", DEFAULTS["final_eval_episodes"]),
             "dataset_sha256": run.dataset_sha256}
 
 
@@ -45,6 +49,8 @@ def _word(key: str, value: Any) -> str:
         return f"{value} eval episodes"
     if key == "dataset_sha256":
         return f"data sha256 {str(value)[:12]}"
+    if key == "final_eval_episodes":
+        return f"final eval of {value} episodes" if value else "no final eval"
     return str(value)
 
 

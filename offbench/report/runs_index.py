@@ -21,12 +21,16 @@ from offbench.runs import (
     RECORD_FILES,
     RunFileError,
     StoredRun,
+    best_of,
     check_run,
     folder_seed,
+    rule_score,
     run_path,
     stored_runs,
 )
 
+# Which evaluation field a score kind reads.
+_KEY = {"normalized": "normalized", "return": "mean_return"}
 # Folder names come from ``run_path`` alone (the one naming rule), asked with placeholders.
 _SOME_ID, _SOME_ALGO = "ns/name-v0", "algo"
 
@@ -85,6 +89,27 @@ class Run:
     @property
     def best_return(self) -> float:
         return float(max(e["mean_return"] for e in self.evals))
+
+    def score(self, kind: str, rule: str = "last") -> float | None:
+        """The headline score of ``rule`` ('last', 'last3'), normalized when ``kind`` is
+        'normalized': from the evaluations, so runs whose summaries predate a rule are
+        scored by it the same way."""
+        return rule_score(self.evals, _KEY[kind], rule)
+
+    def best(self, kind: str) -> float | None:
+        """The best evaluation (optimistic: :data:`offbench.runs.BEST_NOTE`)."""
+        return best_of(self.evals, _KEY[kind])
+
+    @property
+    def best_update(self) -> int:
+        """The update of the best evaluation (by mean return; the first of a tie)."""
+        top = max(e["mean_return"] for e in self.evals)
+        return next(e["update"] for e in self.evals if e["mean_return"] == top)
+
+    @property
+    def final_eval(self) -> dict[str, Any] | None:
+        """The final evaluation apart from the curve; None for a run without one (v1)."""
+        return self.summary.get("final_eval") or None
 
     @property
     def seed_updates_per_s(self) -> float | None:

@@ -223,6 +223,7 @@ def build_board(sub: Submission) -> dict[str, Any]:
     like for like unless ``updates`` said otherwise (then mixed, and labelled)."""
     built = build_leaderboards(sub.runs, sub.tables, datasets=list(sub.datasets),
                                window=sub.protocol.window, label=sub.label,
+                               score=sub.protocol.score,
                                allow_mixed=sub.updates is not None)
     standard = catalog_entries()  # a card is made for a standard dataset only
     site = build_site(sub.runs, sub.tables, window=sub.protocol.window,

@@ -6,6 +6,7 @@
     datasets = ["offbench/cartpole/dqlrnd-v0"]
     seeds = "0-4"                 # or a list of integers
     cell_seeds = 5                # seeds stacked in one cell (default: all of them)
+    score = "last3"               # protocol v2's headline score: "last" or "last3"; omit: v1
 
     [settings]                    # every cell: run protocol keys and agent options
     num_updates = 10000
@@ -36,12 +37,13 @@ from offbench.agents import config_class, config_options, get_algo, is_registere
 from offbench.data import known_ids
 from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
 from offbench.fs import FileTooLargeError, NotRegularFileError, read_regular
+from offbench.runs.scores import SCORE_RULES
 from offbench.sweep.cells import Cell
 from offbench.train import parse_seeds
 from offbench.train.protocol import RunProtocol, resolve_options
 
 _TOP = {"runs", "tables", "algos", "datasets", "seeds", "cell_seeds", "window", "committed",
-        "settings", "algo", "group"}
+        "score", "settings", "algo", "group"}
 _GROUP = {"name", "datasets", "qerror", "settings"}
 
 
@@ -72,6 +74,8 @@ class SweepProtocol:
     algo_settings: dict[str, dict[str, Any]]
     groups: tuple[Group, ...]
     forced: dict[str, Any]  # the command line's --set / --steps: over everything
+    # Protocol v2's headline score ("last" or "last3"); None: a v1 file, v1's tables.
+    score: str | None = None
 
     def group_of(self, dataset_id: str) -> Group | None:
         return next((g for g in self.groups if dataset_id in g.datasets), None)
@@ -166,9 +170,19 @@ def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None,
         seeds=tuple(over.get("seeds") or _seeds(doc.get("seeds", "0-4"), where)),
         cell_seeds=_positive(doc, "cell_seeds", where, None),
         window=_positive(doc, "window", where, 5), committed=_flag(doc, "committed", where),
-        settings=settings, algo_settings=algo_settings, groups=groups, forced=forced)
+        settings=settings, algo_settings=algo_settings, groups=groups, forced=forced,
+        score=_score_rule(doc, where))
     _check_values(proto, where)
     return proto
+
+
+def _score_rule(doc: dict, where: _Where) -> str | None:
+    """The file's ``score`` rule; a file without one is v1's (the last evaluation)."""
+    value = doc.get("score")
+    if value is not None and value not in SCORE_RULES:
+        raise where.error("score", f"expected one of {', '.join(SCORE_RULES)} (the headline "
+                          f"score: the last evaluation, or the mean of the last 3), got {value!r}")
+    return value
 
 
 def _check_values(proto: SweepProtocol, where: _Where) -> None:
