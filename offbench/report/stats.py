@@ -15,6 +15,9 @@ committed tables must be reproducible to the byte:
 - Probability of improvement P(A > B) = U / (n_A n_B), U the Mann-Whitney statistic with
   ties counted 1/2; across tasks, the mean of the per-task probabilities (every task
   weighs the same, however many seeds it has).
+- A pairwise claim over tasks (:func:`stratified_difference_ci`) resamples each side's
+  seeds within each task, the two sides independently, and takes the percentile
+  interval of the statistic's difference.
 - A performance profile is the run-score distribution: at each threshold tau, the
   fraction of runs (seeds pooled over tasks) whose score is strictly above tau.
 """
@@ -188,6 +191,34 @@ def improvement_ci(pairs: Sequence[tuple[Sequence[float], Sequence[float]]],
         total += _resampled_improvement(x[rng.integers(0, x.size, size=(reps, x.size))],
                                         y[rng.integers(0, y.size, size=(reps, y.size))])
     return percentile_ci(total / len(pairs), level)
+
+
+def stratified_difference_ci(
+    a,
+    b,
+    statistic: Callable = iqm,
+    reps: int = DEFAULT_REPS,
+    level: float = 0.95,
+    seed: int = DEFAULT_SEED,
+) -> tuple[float, float]:
+    """CI of ``statistic(A) - statistic(B)`` over several tasks: each algorithm's seeds
+    resampled with replacement within each task, the two independently (rliable's
+    stratified bootstrap, for a pairwise claim such as "IQL leads CQL on the dqlrnd
+    datasets"). ``a`` and ``b`` as :func:`bootstrap_distribution` takes them, their
+    tasks in the same order; a task may hold other seed counts on each side."""
+    strata_a, strata_b = _strata(a), _strata(b)
+    if len(strata_a) != len(strata_b):
+        raise ValueError("a pairwise difference needs the same tasks on both sides")
+    if not strata_a or any(s.size == 0 for s in strata_a + strata_b):
+        raise ValueError("bootstrap needs at least one score in every stratum")
+    rng = np.random.default_rng(seed)
+
+    def resample(strata: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate([s[rng.integers(0, s.size, size=(reps, s.size))]
+                               for s in strata], axis=1)
+
+    diffs = statistic(resample(strata_a), axis=1) - statistic(resample(strata_b), axis=1)
+    return percentile_ci(np.asarray(diffs, dtype=np.float64), level)
 
 
 def difference_ci(
