@@ -121,3 +121,19 @@ def test_centred_moving_average_ends_at_the_last_evaluation():
     assert stats.centred_moving_average([], 3).size == 0
     with pytest.raises(ValueError):
         stats.centred_moving_average([1.0], 0)
+
+
+def test_stratified_difference_keeps_each_task_and_each_side_apart():
+    # Degenerate: every resample of either side is the same, so is the difference.
+    assert stats.stratified_difference_ci([[5.0, 5.0], [5.0]], [[3.0], [3.0, 3.0]],
+                                          statistic=stats.mean) == (2.0, 2.0)
+    # Stratified: each task's seeds stay in their task, so the pooled IQM of
+    # [0, 0 | 10, 10] is 5 in every resample and the difference of equal sides is 0.
+    tasks = [[0.0, 0.0], [10.0, 10.0]]
+    assert stats.stratified_difference_ci(tasks, tasks) == (0.0, 0.0)
+    # Known interval: mean of two resampled seeds [0, 1] is 0, 1/2 or 1 (1/4, 1/2, 1/4)
+    # against a constant 0: the 95% percentile interval is [0, 1].
+    assert stats.stratified_difference_ci([[0.0, 1.0]], [[0.0]], statistic=stats.mean,
+                                          reps=20000) == (0.0, 1.0)
+    with pytest.raises(ValueError, match="same tasks"):
+        stats.stratified_difference_ci([[1.0], [2.0]], [[1.0]])
