@@ -347,7 +347,7 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
         f"- protocol: {_listing(proto.get('num_updates', []))} updates, evaluation every "
         f"{_listing(proto.get('eval_every', []))} updates with "
         f"{_listing(proto.get('eval_episodes', []))} greedy episodes; "
-        f"final score = {_rule_words(doc)}",
+        f"final score = {rule_words(doc)}",
         f"- offbench version: {_listing(doc['offbench_versions'])}; "
         f"commit: {_listing(doc['git_commits'])}",
         f"- statistics: {doc['statistics']}",
@@ -383,7 +383,8 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _rule_words(doc: dict[str, Any]) -> str:
+def rule_words(doc: dict[str, Any]) -> str:
+    """What a table's final score is: v1's last evaluation, or its v2 rule."""
     rule = doc.get("score_rule")
     return "last evaluation" if rule is None else f"{RULE_WORDS[rule]} (score = \"{rule}\")"
 
@@ -531,14 +532,19 @@ def _protocol_line(d: dict[str, Any]) -> str:
             f"episodes; score: {d['score']}")
 
 
+def docs_rule(docs: list[dict[str, Any]]) -> str | None:
+    """The score rule of a folder's tables (one, :func:`folder_rule`); None: v1."""
+    rules = _unique(d.get("score_rule") for d in docs)
+    return rules[0] if rules else None
+
+
 def render_readme(docs: list[dict[str, Any]], reps: int, seed: int,
                   extra: list[str] | None = None,
                   unplaced: list[dict[str, Any]] | None = None) -> str:
     """The summary across datasets: IQM [95% CI] per algorithm and dataset, plus aggregate
     (``unplaced``: excluded runs in folders that name no dataset, listed with the rest)."""
     docs = sorted(docs, key=lambda d: d["dataset"]["dataset_id"])
-    rules = _unique(d.get("score_rule") for d in docs)
-    rule = rules[0] if rules else None
+    rule = docs_rule(docs)
     agg = aggregate(docs, reps, seed)
     normalized = [d for d in docs if d["score"] == "normalized"]
     algos = sorted({row["algo"] for d in docs for row in d["rows"]},

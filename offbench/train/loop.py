@@ -86,7 +86,7 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
     """
     agent_cls = get_algo(algo) if isinstance(algo, str) else algo
     protocol = protocol or RunProtocol.of_config(configs[0])
-    if stop is not None and stop % protocol.eval_every and stop != protocol.num_updates:
+    if stop is not None and not protocol.evaluates_at(stop):
         raise ValueError(f"stop={stop}: a piece ends at a checkpoint (every "
                          f"{protocol.eval_every} updates)")
     check_trainable(dataset)

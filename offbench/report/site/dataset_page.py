@@ -15,7 +15,7 @@ from typing import Any
 from offbench.agents.registry import display_label, display_order
 from offbench.report.compare import _pairs
 from offbench.report.curves import mean_band, seed_curves
-from offbench.report.leaderboard import _fmt, _listing, grid_lines
+from offbench.report.leaderboard import _fmt, _listing, grid_lines, rule_words
 from offbench.report.palette import algo_color
 from offbench.report.runs_index import Run, RunIndex, dataset_folder
 from offbench.report.site import qerror_section
@@ -107,7 +107,7 @@ def header_items(doc: dict[str, Any], card: str | None) -> list[tuple[str, str]]
             f"{_listing(proto.get('num_updates', []))} updates, evaluation every "
             f"{_listing(proto.get('eval_every', []))} updates with "
             f"{_listing(proto.get('eval_episodes', []))} greedy episodes; final score = "
-            f"last evaluation; precision {_listing(proto.get('precision', []))}")),
+            f"{rule_words(doc)}; precision {_listing(proto.get('precision', []))}")),
         ("offbench version", esc(f"{_listing(doc['offbench_versions'])}; commit: "
                                  f"{_listing(doc['git_commits'])}")),
         ("statistics", esc(doc["statistics"])),

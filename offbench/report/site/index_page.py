@@ -9,7 +9,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from offbench.report.leaderboard import STATS_NOTE, _fmt, aggregate, level_aggregates, quality
+from offbench.report.leaderboard import (
+    _fmt,
+    aggregate,
+    docs_rule,
+    level_aggregates,
+    quality,
+    stats_note,
+)
 from offbench.report.overview import board_algos
 from offbench.report.palette import algo_color
 from offbench.report.site import cards, dataset_page, front
@@ -164,7 +171,7 @@ def render(docs: list[dict[str, Any]], entries: dict[str, dict[str, Any]], reps:
     return "".join([
         "<p>Built by <code>offbench leaderboard build</code> from the recorded runs; the "
         "same numbers as the Markdown tables beside it.</p>\n",
-        f'<p class="note">{esc(STATS_NOTE.format(reps=reps, seed=seed))}</p>\n',
+        f'<p class="note">{esc(stats_note(reps, seed, docs_rule(docs)))}</p>\n',
         "".join(f'<p class="submission">Submission: {esc(x)}</p>\n'
                 for x in sorted({d["label"] for d in docs if d.get("label")})),
         f'<nav class="sections" aria-label="sections">{links}</nav>\n',
