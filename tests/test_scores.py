@@ -26,6 +26,7 @@ from offbench.runs import (
     protocol_difference,
     read_jsonl,
     rule_score,
+    run_path,
 )
 from offbench.train import train
 from offbench.train.protocol import RunProtocol
@@ -85,32 +86,33 @@ def _train(dataset, run_dir, **protocol):
 
 
 def test_a_run_with_a_final_eval_writes_it_apart_and_its_curve_unchanged(cartpole, tmp_path):
-    plain = _train(cartpole, tmp_path / "v1")
-    final = _train(cartpole, tmp_path / "v2", final_eval_episodes=6)
-    assert (tmp_path / "v1" / "evals.jsonl").read_bytes() == \
-        (tmp_path / "v2" / "evals.jsonl").read_bytes()  # the curve does not move
+    v1, v2 = (run_path(tmp_path / name, cartpole.id, "dql", 0) for name in ("v1", "v2"))
+    plain = _train(cartpole, v1)
+    final = _train(cartpole, v2, final_eval_episodes=6)
+    assert (v1 / "evals.jsonl").read_bytes() == (v2 / "evals.jsonl").read_bytes()  # same curve
     assert "final_eval" not in plain
     record = final["final_eval"]
     assert record["episodes"] == 6 and len(record["returns"]) == 6
     assert record["update"] == 150 and record["first_env_seed"] == eval_seed(0) + 2
     assert record["mean_return"] == pytest.approx(np.mean(record["returns"]))
     assert record["stderr"] == pytest.approx(np.std(record["returns"], ddof=1) / math.sqrt(6))
-    evals = read_jsonl(tmp_path / "v2" / "evals.jsonl")
+    evals = read_jsonl(v2 / "evals.jsonl")
     assert [e["update"] for e in evals] == [50, 100, 150]
     assert final["final_last3_return"] == pytest.approx(np.mean([e["mean_return"] for e in evals]))
     assert final["final_last3_updates"] == [50, 100, 150]
-    v1_config = json.loads((tmp_path / "v1" / "config.json").read_text())
-    v2_config = json.loads((tmp_path / "v2" / "config.json").read_text())
+    v1_config = json.loads((v1 / "config.json").read_text())
+    v2_config = json.loads((v2 / "config.json").read_text())
     assert "final_eval_episodes" not in v1_config["protocol"]  # v1's record, as it was
     assert v2_config["protocol"]["final_eval_episodes"] == 6
-    for record in (v1_config, plain):  # the CPU, in the config and the summary
-        assert set(record["machine"]) == {"cpu", "cpu_flags", "arch", "torch_cpu_capability"}
-        assert isinstance(record["machine"]["cpu"], str)
+    for written in (v1_config, plain):  # the CPU, in the config and the summary
+        assert set(written["machine"]) == {"cpu", "cpu_flags", "arch", "torch_cpu_capability"}
+        assert isinstance(written["machine"]["cpu"], str)
     # A complete run without a final evaluation is not reused as one that has it.
-    assert protocol_difference(tmp_path / "v1", RunProtocol(
+    assert protocol_difference(v1, RunProtocol(
         num_updates=150, eval_every=50, eval_episodes=2, final_eval_episodes=6)) == \
         ("final_eval_episodes", 0, 6)
-    assert check_run(folder_files(tmp_path / "v2"), tuple((tmp_path / "v2").parts[-3:]))
+    _, _, summary, _ = check_run(*_files(v2))  # the schema takes the new fields
+    assert summary["final_eval"] == record
 
 
 # ---- reading old and damaged runs -----------------------------------------------------------
