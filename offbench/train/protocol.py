@@ -39,7 +39,7 @@ class RunProtocol:
     log_every: int = option(100, f"updates averaged per {METRICS} line", lo=1)
     # "bf16": mixed precision (offbench.train.precision)
     precision: str = option("fp32", "fp32 or bf16", check=_check_precision)
-    # Protocol v2's score apart from the curve; 0 (v1): none, and config.json omits it.
+    # Protocol v2's score apart from the curve; 0 (v1): none, and a run's config omits it.
     final_eval_episodes: int = option(
         0, "greedy episodes of one final evaluation after the last update, recorded apart "
         "from the curve with its standard error (0: none)", lo=0, hi=MAX_EVAL_EPISODES)
