@@ -113,6 +113,14 @@ def test_a_run_with_a_final_eval_writes_it_apart_and_its_curve_unchanged(cartpol
         ("final_eval_episodes", 0, 6)
     _, _, summary, _ = check_run(*_files(v2))  # the schema takes the new fields
     assert summary["final_eval"] == record
+    # Killed after the last checkpoint, before the summary: a resume evaluates the same
+    # agent on the same starts.
+    (v2 / "summary.json").unlink()
+    proto = RunProtocol(num_updates=150, eval_every=50, eval_episodes=2, log_every=50,
+                        final_eval_episodes=6)
+    again = train("dql", cartpole, make_config(get_algo("dql"), TINY), v2, proto, resume=True,
+                  quiet=True)
+    assert again["final_eval"]["returns"] == record["returns"]
 
 
 # ---- reading old and damaged runs -----------------------------------------------------------
