@@ -13,6 +13,17 @@ to it) DQN's max target exactly. The RND predictor f is pre-trained on the datas
 "DIQL: Distance-Sensitive Implicit Q-Learning", CS285 final project (paper/DIQL.txt),
 eqs. 7-11. V_phi here is the online V (the paper's eq. 8 writes a target copy of V;
 IQL itself has none), stepped first as in IQL.
+
+The ablation of the distance function (the open question of the paper's conclusion) is the
+``alpha`` option: ``rnd`` (the method), ``zero`` (alpha = 0 everywhere: DQN's max target
+beside a V that is learned but unused), ``one`` (alpha = 1: IQL's in-sample target), and
+``random``, a random-distance control: the same RND networks and normalization, but the
+predictor is never trained, so the "distance" is a fixed random function of (s', a_max)
+that knows nothing of the data. It keeps what a per-sample interpolation between the two
+targets does (its spread in [0, 1], its smoothness in the input) and removes only the
+information about the dataset, which uniform noise would not (its mean is fixed at 0.5
+and it is not a function of the input). Every mode draws the same pre-training batches,
+so a seed samples the same Q-learning batches in all four: the modes compare paired.
 """
 
 from __future__ import annotations
@@ -39,6 +50,7 @@ from offbench.agents.rnd import RND, state_action_input
 
 # Pre-training steps beyond this are a typo (the paper uses about a thousand).
 MAX_PRETRAIN = 10_000_000
+ALPHA_MODES = ("rnd", "zero", "one", "random")
 
 
 def diql_target(
@@ -81,13 +93,19 @@ class DIQLConfig(AgentConfig):
     )
     rnd_cond: str = option("concat", "RND conditioning on the action: concat(s, onehot(a))",
                            ("concat",))
+    alpha: str = option(
+        "rnd",
+        "the distance ablation: rnd (the method), zero (DQN's max target), one (IQL's "
+        "in-sample target), random (an untrained RND predictor: a random distance)",
+        ALPHA_MODES,
+    )
 
 
 class DIQL(QAgent):
     """IQL's V, a target that trusts Q_hat's max action as far as RND says it is in-data.
 
-    Its own ``update`` computes the target inline, from the one target-net pass over s
-    and s' that V's loss shares, so it has no separate ``target``.
+    Its own ``update`` computes the target from the one target-net pass over s and s'
+    that V's loss shares; ``target`` computes it alone.
     """
 
     Config = DIQLConfig
@@ -116,7 +134,9 @@ class DIQL(QAgent):
         self.rnd.set_normalizer(torch.cat([data.obs.mean(0), pad]), torch.cat([obs_std, pad + 1]))
         loss = torch.zeros(())
         for _ in range(cfg.rnd_updates):
-            b = data.sample(cfg.batch_size, generator)
+            b = data.sample(cfg.batch_size, generator)  # every mode: the same batch stream
+            if cfg.alpha != "rnd":
+                continue  # the controls keep the predictor at its random initialization
             loss = self.rnd.loss(state_action_input(b.obs, b.actions, self.num_actions))
             self.step(self.rnd_opt, loss)
         if cfg.alpha_norm == "dataset":
@@ -137,10 +157,27 @@ class DIQL(QAgent):
     def alpha(self, next_obs: Tensor, a_max: Tensor) -> tuple[Tensor, Tensor]:
         """(alpha in [0, 1], raw RND distance) of (s', a_max)."""
         dist = self.rnd(state_action_input(next_obs, a_max, self.num_actions))
+        if self.config.alpha in ("zero", "one"):
+            return torch.full_like(dist, float(self.config.alpha == "one")), dist
         if self.config.alpha_norm == "batch":
             return minmax_normalize(dist), dist
         lo, hi = self.rnd.alpha_lo.unsqueeze(-1), self.rnd.alpha_hi.unsqueeze(-1)
         return ((dist - lo) / (hi - lo).clamp_min(1e-30)).clamp(0.0, 1.0), dist
+
+    def target(self, batch: Batch) -> Tensor:
+        """The regression target y on its own (``update`` shares Q_hat's pass with V's
+        loss instead): what the ablation tests compare with DQL's and IQL's targets."""
+        with torch.no_grad():
+            return self._target(batch, self.q_target(batch.next_obs))[0]
+
+    def _target(self, batch: Batch, q_hat_next: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(y, alpha, RND distance) from Q_hat(s', .) and the current V."""
+        q_next_max, a_max = q_hat_next.max(dim=-1)
+        v_next = self.v(batch.next_obs).squeeze(-1)
+        alpha, dist = self.alpha(batch.next_obs, a_max)
+        y = diql_target(batch.rewards, batch.terminated, self.config.gamma, v_next, q_next_max,
+                        alpha)
+        return y, alpha, dist
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         cfg = self.config
@@ -153,10 +190,7 @@ class DIQL(QAgent):
         self.step(self.v_opt, v_loss)
 
         with torch.no_grad():
-            q_next_max, a_max = q_hat_next.max(dim=-1)
-            v_next = self.v(batch.next_obs).squeeze(-1)
-            alpha, dist = self.alpha(batch.next_obs, a_max)
-            y = diql_target(batch.rewards, batch.terminated, cfg.gamma, v_next, q_next_max, alpha)
+            y, alpha, dist = self._target(batch, q_hat_next)
         q = pick(self.q(batch.obs), batch.actions)
         q_loss = td_loss(q, y, cfg.huber)
         self.step(self.q_opt, q_loss)
