@@ -24,6 +24,7 @@ import argparse
 import json
 import sys
 
+from offbench.agents import builtin_names
 from offbench.errors import OffbenchError
 from offbench.report import study
 from offbench.report.ladder import TAU_AGREES, choose_budgets, ladder_markdown, ladder_tables
@@ -31,7 +32,8 @@ from offbench.sweep.costs import records_under
 from offbench.train import parse_seeds
 from offbench.train.seeds import available_cores
 
-ALGOS = "dql,cql,iql,diql,bc,diql:alpha=zero,diql:alpha=one,diql:alpha=random"
+# Every built-in algorithm (BCQ too, once it is one) and DIQL's distance ablation.
+ALGOS = ",".join([*builtin_names(), "diql:alpha=zero", "diql:alpha=one", "diql:alpha=random"])
 REGEN_WORKERS = 2  # the cap is 12 h of 2-core wall time
 
 
@@ -81,6 +83,17 @@ def report(args: argparse.Namespace, plan: study.Study, points: list[int]) -> in
     return 0
 
 
+def print_regeneration(protocol: str, points: list[int], cap_hours: float) -> None:
+    """What the rule weighs: the full regeneration at each budget, by the sweep's estimate."""
+    cells = study.regeneration_cells(protocol)
+    cost = study.regeneration_cost(protocol, study.calibration(cells, REGEN_WORKERS),
+                                   REGEN_WORKERS)
+    print(f"full regeneration of {protocol} ({len(cells)} cells, {REGEN_WORKERS} workers; "
+          f"cap {cap_hours:g} h), one budget everywhere:")
+    for p in points:
+        print(f"  at {p:,} updates: ~{cost({'every family': p}) / 3600:.1f} h")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = arguments(argv)
     points = [int(p) for p in args.points.split(",")]
@@ -94,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     workers = args.workers or available_cores()
     if args.dry_run:
         study.print_plan(plan, args.pieces, workers, records_under("leaderboards/runs"))
+        if not args.no_cost:
+            print_regeneration(args.protocol, points, args.cap_hours)
         return 0
     if not args.report_only:
         result = study.run_piece(plan, study.parse_piece(args.piece), workers)

@@ -26,6 +26,7 @@ from offbench.report import study
 from offbench.report.ladder import sensitivity, sensitivity_markdown
 from offbench.report.study import LADDER_DATASETS
 from offbench.sweep.costs import records_under
+from offbench.sweep.protocol import load_protocol
 from offbench.train import parse_seeds
 from offbench.train.seeds import available_cores
 
@@ -33,32 +34,29 @@ GRID = ("cql:cql_alpha=0.3|1.0|3.0,iql:expectile=0.5|0.7|0.9,diql:expectile=0.5|
         "diql:alpha_norm=batch|dataset")
 
 
-def grid_variants(text: str) -> tuple[list[study.Variant], dict[str, list]]:
-    """``cql:cql_alpha=0.3|1|3,...`` -> the variants and, per algorithm, its
-    (label, option, value) points."""
-    variants, grid = [], {}
+def grid_variants(text: str, protocol: str, dataset: str
+                  ) -> tuple[list[study.Variant], dict[str, list], dict[tuple[str, str], str]]:
+    """``cql:cql_alpha=0.3|1|3,...`` -> the variants to train, per algorithm its (label,
+    option, value) points, and each option's default (the protocol file's value, else the
+    agent's). A default point is the plain algorithm: trained once, however many of its
+    options are varied."""
+    proto = load_protocol(protocol)
+    variants, grid, defaults = {}, {}, {}
     for item in (x.strip() for x in text.split(",") if x.strip()):
         algo, _, rest = item.partition(":")
         key, eq, values = rest.partition("=")
         if not eq or not key or not values:
             raise OffbenchError(f"--grid item {item!r}: write algo:option=v1|v2|v3")
+        have = proto.settings_for(algo, dataset).get(
+            key, getattr(make_config(get_algo(algo), {}), key, None))
         for value in values.split("|"):
-            v = study.Variant(algo, ((key, value),))
-            variants.append(v)
+            is_default = _equal(value, have)
+            v = study.Variant(algo) if is_default else study.Variant(algo, ((key, value),))
+            variants[v.label] = v
             grid.setdefault(algo, []).append((v.label, key, value))
-    return variants, grid
-
-
-def defaults(grid: dict[str, list]) -> dict[tuple[str, str], str]:
-    """Each varied option's default, spelled as the grid spells its values."""
-    out = {}
-    for algo, points in grid.items():
-        cfg = make_config(get_algo(algo), {})
-        for key in dict.fromkeys(k for _, k, _ in points):
-            have = getattr(cfg, key)
-            same = [v for _, k, v in points if k == key and _equal(v, have)]
-            out[(algo, key)] = same[0] if same else str(have)
-    return out
+            if is_default:
+                defaults[(algo, key)] = value
+    return list(variants.values()), grid, defaults
 
 
 def _equal(text: str, value) -> bool:
@@ -76,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--score", choices=("point", "last3"), default="last3",
                         help="a run's score: its final evaluation, or its last three's mean")
     args = parser.parse_args(argv)
-    variants, grid = grid_variants(args.grid)
-    plan = study.build_study(args.protocol, args.runs, variants, args.datasets.split(","),
+    datasets = args.datasets.split(",")
+    variants, grid, defaults = grid_variants(args.grid, args.protocol, datasets[0])
+    plan = study.build_study(args.protocol, args.runs, variants, datasets,
                              parse_seeds(args.seeds), args.steps, args.eval_every,
                              args.cell_seeds)
     workers = args.workers or available_cores()
@@ -97,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     scores = {v: {d: np.asarray(s)[:, 0] for d, s in per.items()}
               for v, per in ladder.scores.items()}
-    table = sensitivity(scores, grid, defaults(grid))
+    table = sensitivity(scores, grid, defaults)
     args.out.mkdir(parents=True, exist_ok=True)
     doc = {"budget": args.steps, "score": args.score, "datasets": ladder.datasets,
            "seeds": list(plan.seeds), "missing": missing, "table": table,
