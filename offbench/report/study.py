@@ -136,13 +136,17 @@ def build_study(protocol: str | Path, runs: str | Path, variants: Sequence[Varia
                  tuple(cells))
 
 
-def piece_cells(cells: Sequence[Cell], piece: tuple[int, int] | None) -> list[Cell]:
+def _bounds(count: int, piece: tuple[int, int]) -> tuple[int, int]:
+    i, n = piece
+    return round((i - 1) * count / n), round(i * count / n)
+
+
+def piece_cells(cells: Sequence, piece: tuple[int, int] | None) -> list:
     """The i-th of n contiguous slices, as equal in cells as can be."""
     if piece is None:
         return list(cells)
-    i, n = piece
-    bounds = [round(k * len(cells) / n) for k in range(n + 1)]
-    return list(cells[bounds[i - 1]:bounds[i]])
+    lo, hi = _bounds(len(cells), piece)
+    return list(cells[lo:hi])
 
 
 def calibration(cells: Sequence[Cell], slots: int) -> Calibration:
@@ -151,26 +155,28 @@ def calibration(cells: Sequence[Cell], slots: int) -> Calibration:
 
 
 def plan_pieces(study: Study, n: int, slots: int, cal: Calibration,
-                records: Sequence[dict] = ()) -> list[dict[str, Any]]:
-    """Per piece: cells, cells still to train and the estimated wall seconds of those."""
-    recorded = recorded_eval_s([*records_under(study.runs), *records])
+                recorded: dict[str, float], states: list | None = None
+                ) -> list[dict[str, Any]]:
+    """Per piece: cells, cells still to train and the estimated wall seconds of those
+    (``recorded``: evaluation seconds per dataset, :func:`costs.recorded_eval_s`)."""
+    states = states or driver.plan(list(study.cells), study.runs)
     out = []
     for i in range(1, n + 1):
-        cells = piece_cells(study.cells, (i, n))
-        states = driver.plan(cells, study.runs)
-        todo = [s.cell for s in states if s.status == "queued"]
-        out.append({"piece": f"{i}/{n}", "cells": len(cells), "to_run": len(todo),
-                    "datasets": sorted({c.dataset for c in cells}),
+        mine = piece_cells(states, (i, n))
+        todo = [s.cell for s in mine if s.status == "queued"]
+        out.append({"piece": f"{i}/{n}", "cells": len(mine), "to_run": len(todo),
+                    "datasets": sorted({s.cell.dataset for s in mine}),
                     "estimated_wall_s": round(wall_seconds(todo, cal, slots, recorded), 1)})
     return out
 
 
-def pieces_needed(study: Study, slots: int, cal: Calibration, records: Sequence[dict] = (),
+def pieces_needed(study: Study, slots: int, cal: Calibration, recorded: dict[str, float],
                   limit_s: float = PIECE_LIMIT_S) -> int:
     """The fewest pieces whose estimates are all under ``limit_s`` (each at least a cell)."""
+    states = driver.plan(list(study.cells), study.runs)
     for n in range(1, len(study.cells) + 1):
-        if all(p["estimated_wall_s"] < limit_s for p in plan_pieces(study, n, slots, cal,
-                                                                      records)):
+        pieces = plan_pieces(study, n, slots, cal, recorded, states)
+        if all(p["estimated_wall_s"] < limit_s for p in pieces):
             return n
     return len(study.cells)
 
@@ -277,8 +283,9 @@ def print_plan(study: Study, n: int | None, slots: int, records: Sequence[dict] 
         print(f"all {len(study.cells)} cells complete in {study.runs}: nothing to run")
         return
     cal = calibration(todo, slots)
-    n = n or pieces_needed(study, slots, cal, records)
-    pieces = plan_pieces(study, n, slots, cal, records)
+    recorded = recorded_eval_s([*records_under(study.runs), *records])
+    n = n or pieces_needed(study, slots, cal, recorded)
+    pieces = plan_pieces(study, n, slots, cal, recorded)
     seed_updates = sum(c.num_updates * len(c.seeds) for c in todo)
     rates = ", ".join(f"{a} {1 / u:,.0f}" for a, u in cal.update_s.items())
     print(f"{len(study.cells)} cells ({len(todo)} to run, {seed_updates:,} seed-updates) in "
@@ -290,3 +297,6 @@ def print_plan(study: Study, n: int | None, slots: int, records: Sequence[dict] 
     longest = max(p["estimated_wall_s"] for p in pieces)
     print(f"total ~{total / 3600:.1f} h in {n} pieces, the longest ~{longest / 60:.0f} min; "
           f"run each with --piece i/{n} (rerunning one continues it)")
+    if longest >= PIECE_LIMIT_S and len(study.cells[0].seeds) > 1:
+        print(f"a piece takes {PIECE_LIMIT_S / 60:.0f} min or more: --cell-seeds 1 makes "
+              "shorter cells (one seed each), so shorter pieces")
