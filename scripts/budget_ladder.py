@@ -50,7 +50,10 @@ def arguments(argv: list[str] | None = None) -> argparse.Namespace:
     add("--cap-hours", type=float, default=12.0, help="the regeneration's cost cap")
     add("--no-cost", action="store_true", help="apply the rule without the cost cap (no "
         "calibration run)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    args.command = " ".join(["python scripts/budget_ladder.py",
+                             *(sys.argv[1:] if argv is None else argv)])
+    return args
 
 
 def report(args: argparse.Namespace, plan: study.Study, points: list[int]) -> int:
@@ -64,7 +67,7 @@ def report(args: argparse.Namespace, plan: study.Study, points: list[int]) -> in
         return 1
     doc = ladder_tables(ladder)
     doc.update(score=args.score, seeds=list(plan.seeds), missing=missing,
-               command=" ".join(sys.argv))
+               command=args.command)
     family_tau = {f: {p: g["tau"][str(p)] for p in points}
                   for f, g in doc["per_family"].items()}
     if args.no_cost:

@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     doc = {"budget": args.steps, "score": args.score, "datasets": ladder.datasets,
            "seeds": list(plan.seeds), "missing": missing, "table": table,
-           "command": " ".join(sys.argv)}
+           "command": " ".join(["python scripts/sensitivity.py",
+                                *(sys.argv[1:] if argv is None else argv)])}
     (args.out / "sensitivity.json").write_text(json.dumps(doc, indent=1) + "\n")
     md = sensitivity_markdown(table, args.steps, ladder.datasets)
     (args.out / "sensitivity.md").write_text(md)
