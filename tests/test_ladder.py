@@ -89,7 +89,7 @@ def test_ladder_tables_iqm_tau_and_swaps_per_dataset_level_and_family():
     # two seeds: the IQM of two values is their mean
     assert cp["iqm"] == {"a": [85.0, 15.0], "b": [65.0, 95.0], "c": [15.0, 0.0]}
     assert cp["ranking"] == {"10000": ["a", "b", "c"], "100000": ["b", "a", "c"]}
-    assert cp["swaps"]["10000"] == ["a/b"] and cp["tau"]["10000"] == pytest.approx(1 / 3)
+    assert cp["swaps"]["10000"] == ["a/b"] and cp["tau"]["10000"] == 0.333
     assert cp["tau"]["100000"] == 1.0 and cp["swaps"]["100000"] == []
     # the medium level pools CartPole and MountainCar: IQM of a's four scores at 10k
     # (90, 80, 50, 70 -> the middle two, 70 and 80) is 75
@@ -98,7 +98,7 @@ def test_ladder_tables_iqm_tau_and_swaps_per_dataset_level_and_family():
     classic = doc["per_family"]["classic"]
     assert classic["iqm"]["a"] == [75.0, 35.0] and classic["iqm"]["b"] == [50.0, 67.5]
     assert classic["ranking"]["100000"] == ["b", "a", "c"] and classic["tau"]["10000"] == \
-        pytest.approx(1 / 3)
+        0.333
     assert doc["per_family"]["gridworld"]["tau"]["10000"] == 1.0
     md = ladder_markdown(doc)
     assert "## Environment family: classic" in md and "| a | 75.0 | 35.0 |" in md

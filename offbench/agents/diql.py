@@ -132,13 +132,16 @@ class DIQL(QAgent):
         obs_std = data.obs.std(0) if len(data) > 1 else torch.ones_like(data.obs[0])
         pad = torch.zeros(self.num_actions, device=data.obs.device)
         self.rnd.set_normalizer(torch.cat([data.obs.mean(0), pad]), torch.cat([obs_std, pad + 1]))
-        loss = torch.zeros(())
-        for _ in range(cfg.rnd_updates):
+        loss = torch.zeros(() if self.stack_size is None else (self.stack_size,))
+        for i in range(cfg.rnd_updates):
             b = data.sample(cfg.batch_size, generator)  # every mode: the same batch stream
-            if cfg.alpha != "rnd":
-                continue  # the controls keep the predictor at its random initialization
-            loss = self.rnd.loss(state_action_input(b.obs, b.actions, self.num_actions))
-            self.step(self.rnd_opt, loss)
+            if cfg.alpha == "rnd":
+                loss = self.rnd.loss(state_action_input(b.obs, b.actions, self.num_actions))
+                self.step(self.rnd_opt, loss)
+            elif i == cfg.rnd_updates - 1:  # the controls' predictor stays untrained
+                with torch.no_grad():
+                    loss = self.rnd.loss(state_action_input(b.obs, b.actions,
+                                                            self.num_actions))
         if cfg.alpha_norm == "dataset":
             with torch.no_grad():
                 dist = torch.cat([
