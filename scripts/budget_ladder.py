@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
 from offbench.agents import builtin_names
 from offbench.errors import OffbenchError
@@ -35,6 +36,7 @@ from offbench.train.seeds import available_cores
 # Every built-in algorithm (BCQ too, once it is one) and DIQL's distance ablation.
 ALGOS = ",".join([*builtin_names(), "diql:alpha=zero", "diql:alpha=one", "diql:alpha=random"])
 REGEN_WORKERS = 2  # the cap is 12 h of 2-core wall time
+COMMITTED_RUNS = "leaderboards/runs"  # their evaluation times (and, --rates recorded, rates)
 
 
 def arguments(argv: list[str] | None = None) -> argparse.Namespace:
@@ -73,9 +75,7 @@ def report(args: argparse.Namespace, plan: study.Study, points: list[int]) -> in
     if args.no_cost:
         doc["rule"] = choose_budgets(family_tau, lambda b: 0.0, None, TAU_AGREES)
     else:
-        cells = study.regeneration_cells(args.protocol)
-        cal = study.calibration(cells, REGEN_WORKERS)
-        cost = study.regeneration_cost(args.protocol, cal, REGEN_WORKERS)
+        cost = regeneration(args)[1]
         doc["rule"] = choose_budgets(family_tau, cost, args.cap_hours * 3600, TAU_AGREES)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ladder.json").write_text(json.dumps(doc, indent=1) + "\n")
@@ -86,13 +86,19 @@ def report(args: argparse.Namespace, plan: study.Study, points: list[int]) -> in
     return 0
 
 
-def print_regeneration(protocol: str, points: list[int], cap_hours: float) -> None:
+def regeneration(args: argparse.Namespace) -> tuple[int, Callable[[dict[str, int]], float]]:
+    """(cells, their estimated wall seconds for a budget per family) of the full
+    regeneration of ``--protocol`` on 2 workers, at ``--rates``."""
+    cells = study.regeneration_cells(args.protocol)
+    cal = study.rates(cells, REGEN_WORKERS, args.rates, records_under(COMMITTED_RUNS))
+    return len(cells), study.regeneration_cost(args.protocol, cal, REGEN_WORKERS)
+
+
+def print_regeneration(args: argparse.Namespace, points: list[int]) -> None:
     """What the rule weighs: the full regeneration at each budget, by the sweep's estimate."""
-    cells = study.regeneration_cells(protocol)
-    cost = study.regeneration_cost(protocol, study.calibration(cells, REGEN_WORKERS),
-                                   REGEN_WORKERS)
-    print(f"full regeneration of {protocol} ({len(cells)} cells, {REGEN_WORKERS} workers; "
-          f"cap {cap_hours:g} h), one budget everywhere:")
+    n, cost = regeneration(args)
+    print(f"full regeneration of {args.protocol} ({n} cells, {REGEN_WORKERS} workers, "
+          f"{args.rates} rates; cap {args.cap_hours:g} h), one budget everywhere:")
     for p in points:
         print(f"  at {p:,} updates: ~{cost({'every family': p}) / 3600:.1f} h")
 
@@ -109,9 +115,9 @@ def main(argv: list[str] | None = None) -> int:
                              args.eval_every, args.cell_seeds)
     workers = args.workers or available_cores()
     if args.dry_run:
-        study.print_plan(plan, args.pieces, workers, records_under("leaderboards/runs"))
+        study.print_plan(plan, args.pieces, workers, records_under(COMMITTED_RUNS), args.rates)
         if not args.no_cost:
-            print_regeneration(args.protocol, points, args.cap_hours)
+            print_regeneration(args, points)
         return 0
     if not args.report_only:
         result = study.run_piece(plan, study.parse_piece(args.piece), workers)

@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
                              args.cell_seeds)
     workers = args.workers or available_cores()
     if args.dry_run:
-        study.print_plan(plan, args.pieces, workers, records_under("leaderboards/runs"))
+        study.print_plan(plan, args.pieces, workers, records_under("leaderboards/runs"),
+                         args.rates)
         return 0
     if not args.report_only:
         result = study.run_piece(plan, study.parse_piece(args.piece), workers)

@@ -24,7 +24,14 @@ from offbench.report.ladder import (
     sensitivity,
     swaps,
 )
-from offbench.report.study import Variant, parse_piece, parse_variants, piece_cells, score_at
+from offbench.report.study import (
+    Variant,
+    parse_piece,
+    parse_variants,
+    piece_cells,
+    recorded_calibration,
+    score_at,
+)
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -171,6 +178,19 @@ def test_variants_pieces_and_their_refusals():
     cells = list(range(10))
     pieces = [piece_cells(cells, (i, 4)) for i in range(1, 5)]
     assert sum(pieces, []) == cells and [len(p) for p in pieces] == [2, 3, 3, 2]
+
+
+def test_rates_from_recorded_runs_are_their_medians():
+    rec = {"algo": "dql", "num_updates": 1000, "eval_every": 500, "eval_episodes": 10,
+           "stacked_seeds": 5}
+    records = [{**rec, "train_time_s": t, "eval_time_s": 2.0, "wall_time_s": t + 3.0}
+               for t in (10.0, 20.0, 90.0)] + [{"algo": "dql", "train_time_s": 1.0}]  # damaged
+    cal = recorded_calibration(records, ["dql"])
+    assert cal.update_s["dql"] == pytest.approx(20.0 / 5000)  # per seed-update, stacked 5
+    assert cal.eval_s["dql"] == pytest.approx(2.0 / (2 * 10 * 5))  # per episode per seed
+    assert cal.fixed_s["dql"] == pytest.approx(1.0)
+    with pytest.raises(InvalidInputError, match="no recorded runs of bcq"):
+        recorded_calibration(records, ["dql", "bcq"])
 
 
 TINY = """\

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -154,6 +155,32 @@ def calibration(cells: Sequence[Cell], slots: int) -> Calibration:
     return calibrate(calibration_cells(list(cells), slots), lambda: LocalBackend(slots))
 
 
+def recorded_calibration(records: Sequence[dict], algos: Sequence[str]) -> Calibration:
+    """Rates from complete runs' records instead of a calibration run (``--rates
+    recorded``): the medians of what those runs measured, on the machine and under the
+    load they ran at, so a plan made on a busy machine is not a busy machine's plan."""
+    per: dict[str, dict[str, list[float]]] = {}
+    for r in records:
+        try:
+            k, n = int(r.get("stacked_seeds") or 1), int(r["num_updates"])
+            evals = math.ceil(n / int(r["eval_every"])) * int(r["eval_episodes"])
+            mine = per.setdefault(r["algo"], {"update": [], "eval": [], "fixed": []})
+            mine["update"].append(float(r["train_time_s"]) / (n * k))
+            mine["eval"].append(float(r["eval_time_s"]) / (evals * k))
+            mine["fixed"].append(max(0.0, float(r["wall_time_s"]) - float(r["train_time_s"])
+                                     - float(r["eval_time_s"])))
+        except (KeyError, TypeError, ValueError, ZeroDivisionError):
+            continue  # an old or damaged record
+    lacking = [a for a in algos if a not in per]
+    if lacking:
+        raise InvalidInputError(f"no recorded runs of {', '.join(lacking)} to take rates "
+                                "from; leave --rates out for a calibration run")
+    med = {key: {a: statistics.median(per[a][key]) for a in algos}
+           for key in ("update", "eval", "fixed")}
+    return Calibration(startup_s=0.0, fixed_s=med["fixed"], update_s=med["update"],
+                       eval_s=med["eval"], workers=0, updates=0)
+
+
 def plan_pieces(study: Study, n: int, slots: int, cal: Calibration,
                 recorded: dict[str, float], states: list | None = None
                 ) -> list[dict[str, Any]]:
@@ -274,22 +301,35 @@ def add_arguments(parser, runs: str, out: str, steps: int, eval_every: int,
         help="--dry-run: plan this many pieces (default: the fewest under an hour each)")
     add("--dry-run", action="store_true", help="print the plan and each piece's estimate")
     add("--report-only", action="store_true", help="train nothing; tables from what is done")
+    add("--rates", choices=("calibrate", "recorded"), default="calibrate",
+        help="estimate with a calibration run here (the sweep's own estimate), or with the "
+        "rates the committed runs recorded (a plan made on a busy machine)")
 
 
-def print_plan(study: Study, n: int | None, slots: int, records: Sequence[dict] = ()) -> None:
-    """The dry run: the calibration, then each piece's cells and estimated wall time."""
+def rates(cells: Sequence[Cell], slots: int, source: str, records: Sequence[dict] = ()
+          ) -> Calibration:
+    """The seconds a plan is estimated with: a calibration run of ``cells`` here
+    (``calibrate``, the sweep's own estimate) or the ``records``' (``recorded``)."""
+    if source == "recorded":
+        return recorded_calibration(records, list(dict.fromkeys(c.algo for c in cells)))
+    return calibration(cells, slots)
+
+
+def print_plan(study: Study, n: int | None, slots: int, records: Sequence[dict] = (),
+               source: str = "calibrate") -> None:
+    """The dry run: the rates, then each piece's cells and estimated wall time."""
     todo = [s.cell for s in driver.plan(list(study.cells), study.runs) if s.status == "queued"]
     if not todo:
         print(f"all {len(study.cells)} cells complete in {study.runs}: nothing to run")
         return
-    cal = calibration(todo, slots)
+    cal = rates(todo, slots, source, records)
     recorded = recorded_eval_s([*records_under(study.runs), *records])
     n = n or pieces_needed(study, slots, cal, recorded)
     pieces = plan_pieces(study, n, slots, cal, recorded)
     seed_updates = sum(c.num_updates * len(c.seeds) for c in todo)
-    rates = ", ".join(f"{a} {1 / u:,.0f}" for a, u in cal.update_s.items())
+    per_s = ", ".join(f"{a} {1 / u:,.0f}" for a, u in cal.update_s.items())
     print(f"{len(study.cells)} cells ({len(todo)} to run, {seed_updates:,} seed-updates) in "
-          f"{study.runs}; {slots} worker(s); calibrated seed-updates/s: {rates}")
+          f"{study.runs}; {slots} worker(s); seed-updates/s per worker ({source}): {per_s}")
     for p in pieces:
         print(f"  piece {p['piece']}: {p['cells']} cells, {p['to_run']} to run, "
               f"~{p['estimated_wall_s'] / 60:.0f} min ({', '.join(p['datasets'])})")
