@@ -40,9 +40,11 @@ def grid_variants(text: str, protocol: str, dataset: str
     option, value) points, and each option's default (the protocol file's value, else the
     agent's). A default point is the plain algorithm: trained once, however many of its
     options are varied."""
-    proto = load_protocol(protocol)
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    proto = load_protocol(protocol, {"algos": list(dict.fromkeys(
+        x.partition(":")[0] for x in items))})
     variants, grid, defaults = {}, {}, {}
-    for item in (x.strip() for x in text.split(",") if x.strip()):
+    for item in items:
         algo, _, rest = item.partition(":")
         key, eq, values = rest.partition("=")
         if not eq or not key or not values:

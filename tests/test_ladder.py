@@ -246,3 +246,26 @@ def test_tiny_ladder_end_to_end_resumes_without_retraining(tmp_path, capsys):
     assert {p: p.read_bytes() for p in summaries} == before
     assert ladder.main([*args, "--dry-run", "--pieces", "2"]) == 0
     assert "all 4 cells complete" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_tiny_sensitivity_trains_the_default_once_and_applies_the_rule(tmp_path, capsys):
+    proto = tmp_path / "protocol.toml"
+    proto.write_text(TINY)
+    runs, out = tmp_path / "scratch" / "runs", tmp_path / "sens"
+    sens = _script("sensitivity")
+    assert sens.main(["--protocol", str(proto), "--runs", str(runs), "--out", str(out),
+                      "--grid", "cql:cql_alpha=0.5|1.0,diql:alpha_norm=batch|dataset",
+                      "--datasets", "offbench/gridworld/random-v0", "--seeds", "0",
+                      "--steps", "200", "--eval-every", "100", "--workers", "1"]) == 0
+    # cql's default (1.0) and diql's (batch) are the plain algorithms, in the main folder
+    trained = sorted(str(p.relative_to(tmp_path / "scratch")).split("/")[0] + "/" + p.parts[-3]
+                     for p in tmp_path.glob("scratch/*/*/*/seed0/summary.json"))
+    assert trained == ["runs/cql", "runs/diql", "runs@alpha_norm=dataset/diql",
+                       "runs@cql_alpha=0.5/cql"]
+    doc = json.loads((out / "sensitivity.json").read_text())
+    cql = doc["table"]["cql"]["cql_alpha"]
+    assert [r["value"] for r in cql["rows"]] == ["0.5", "1.0"] and cql["default"] == "1.0"
+    best = max(cql["rows"], key=lambda r: (r["mean"], r["value"] == "1.0"))
+    assert cql["selected"] == best["value"]
+    assert "| cql | cql_alpha | 1.0 |" in capsys.readouterr().out
