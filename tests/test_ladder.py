@@ -92,6 +92,7 @@ def _ladder() -> Ladder:
 
 def test_ladder_tables_iqm_tau_and_swaps_per_dataset_level_and_family():
     doc = ladder_tables(_ladder())
+    assert doc["scores"]["b"][MC] == [[40.0, 45.0], [30.0, 35.0]]  # (seeds, points)
     cp = doc["per_dataset"][CP]
     # two seeds: the IQM of two values is their mean
     assert cp["iqm"] == {"a": [85.0, 15.0], "b": [65.0, 95.0], "c": [15.0, 0.0]}

@@ -112,7 +112,11 @@ def ladder_tables(ladder: Ladder) -> dict:
         groups["level"].setdefault(level_of(d), []).append(d)
         groups["family"].setdefault(family_of(d), []).append(d)
     doc = {"points": list(ladder.points), "variants": ladder.variants,
-           "datasets": ladder.datasets}
+           "datasets": ladder.datasets,
+           # every seed's score at every point: the tables rebuild (and a bootstrap runs)
+           # from this file alone, without the runs
+           "scores": {v: {d: x.tolist() for d, x in per.items()}
+                      for v, per in ladder.scores.items()}}
     for kind, members in groups.items():
         doc[f"per_{kind}"] = {name: {"datasets": ds, **compare_points(
             ladder.pooled_iqm(ds), ladder.points)} for name, ds in members.items()}
