@@ -105,9 +105,9 @@ def print_regeneration(args: argparse.Namespace, points: list[int]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = arguments(argv)
-    points = [int(p) for p in args.points.split(",")]
-    if points != sorted(set(points)) or points[-1] > args.steps or any(
-            p % args.eval_every for p in points):
+    points = [int(p) for p in args.points.split(",") if p.strip().isdigit()]
+    if len(points) != len(args.points.split(",")) or points != sorted(set(points)) or (
+            points[-1] > args.steps or any(p % args.eval_every for p in points)):
         raise OffbenchError(f"--points {args.points}: increasing multiples of --eval-every "
                             f"{args.eval_every}, the last at most --steps {args.steps}")
     plan = study.build_study(args.protocol, args.runs, study.parse_variants(args.algos),

@@ -118,6 +118,8 @@ def build_study(protocol: str | Path, runs: str | Path, variants: Sequence[Varia
     """The study's cells: the protocol file's settings per dataset, the study's budget and
     cadence over them, each variant's options over those; ``cell_seeds`` seeds stacked
     in a cell (default: all, one model; fewer: shorter cells, more of them)."""
+    if cell_seeds is not None and cell_seeds < 1:
+        raise InvalidInputError(f"--cell-seeds {cell_seeds}: stack at least one seed a cell")
     proto = load_protocol(protocol, {
         "algos": list(dict.fromkeys(v.algo for v in variants)), "datasets": list(datasets),
         "seeds": list(seeds), "num_updates": num_updates,
