@@ -12,7 +12,8 @@ from collections.abc import Collection
 # `offbench eval`'s flags; a setting without a flag of its own is asked for with --set.
 FLAGS = {"num_updates": "--steps", "eval_every": "--eval-every",
          "eval_episodes": "--eval-episodes", "log_every": "--set log_every",
-         "precision": "--precision"}
+         "precision": "--precision", "split": "--split",
+         "split_fraction": "--set split_fraction", "split_seed": "--set split_seed"}
 
 
 def flag_for(name: str, command_flags: Collection[str] | None = None) -> str:

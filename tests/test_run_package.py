@@ -18,7 +18,8 @@ from offbench.train.protocol import RunProtocol
 from tests._agent_fixtures import install_cartpole
 
 ROOT = Path(__file__).resolve().parents[1]
-NAMES = re.compile(r"metrics\.jsonl|evals\.jsonl|summary\.json|checkpoint\.pt|config\.json")
+NAMES = re.compile(r"metrics\.jsonl|evals\.jsonl|summary\.json|checkpoint\.pt|config\.json"
+                   r"|weights\.pt")
 
 
 def test_no_run_file_name_outside_the_run_package():
@@ -35,7 +36,8 @@ def test_no_run_file_name_outside_the_run_package():
 
 def test_the_scan_sees_a_name(tmp_path):
     # the pattern the scan uses finds each name as source spells it
-    for name in ("metrics.jsonl", "evals.jsonl", "summary.json", "checkpoint.pt", "config.json"):
+    for name in ("metrics.jsonl", "evals.jsonl", "summary.json", "checkpoint.pt", "config.json",
+                 "weights.pt"):
         assert NAMES.search(f'open(run_dir / "{name}")')
     assert not NAMES.search("summary_json = METRICS")
 

@@ -103,6 +103,11 @@ _Precision = Annotated[str | None, typer.Option(
 _Device = Annotated[str | None, typer.Option(
     "--device", help="torch device: cpu, cuda, cuda:1 or mps (the agent option device; on a "
     "GPU one process trains every seed stacked). Default cpu.")]
+_Split = Annotated[str | None, typer.Option(
+    "--split", help="all, or train: train only on the training episodes of the dataset's "
+    "validation split (held-out share --set split_fraction=0.1, --set split_seed=0), so "
+    "`offbench ope` can score the policies on episodes they never saw; recorded in the run "
+    "protocol (default all).")]
 _Loggers = Annotated[list[str] | None, typer.Option(
     "--logger", help="Also log each seed's metrics and evaluations to: tensorboard (event "
     "files in <run>/tb/; pip install 'offbench\\[tensorboard]'), or a registered logger. "
@@ -125,6 +130,7 @@ def eval_cmd(
     eval_episodes: _EvalEpisodes = None,
     precision: _Precision = None,
     device: _Device = None,
+    split: _Split = None,
     out: Annotated[str, typer.Option("--out", help="Folder for run directories.")] = "runs",
     resume: Annotated[bool, typer.Option("--resume", help="Continue interrupted runs from "
                                          "their last checkpoint.")] = False,
@@ -149,7 +155,7 @@ def eval_cmd(
     overrides = parse_sets(set_ or [])
     for key, value in (("num_updates", steps), ("eval_every", eval_every),
                        ("eval_episodes", eval_episodes), ("precision", precision),
-                       ("device", device)):
+                       ("device", device), ("split", split)):
         if value is not None:
             overrides[key] = value
     seed_list = parse_seeds(seeds)
@@ -162,7 +168,7 @@ def eval_cmd(
     except KeyboardInterrupt:
         again = ["--algo", algo, "--dataset", dataset, "--seeds", seeds, "--out", out,
                  *_given(steps=steps, eval_every=eval_every, eval_episodes=eval_episodes,
-                         precision=precision, device=device, workers=workers,
+                         precision=precision, device=device, split=split, workers=workers,
                          stack_seeds=stack_seeds),
                  *[x for pair in set_ or [] for x in ("--set", pair)],
                  *[x for name in logger or [] for x in ("--logger", name)], "--resume"]

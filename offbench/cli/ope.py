@@ -15,9 +15,8 @@ from offbench.ope import estimator_names, get_estimator
 from offbench.ope.driver import check_runs, find_runs, run_ope
 from offbench.ope.fqe import FQEConfig
 from offbench.report.folders import claim_folder, committed_root
+from offbench.report.offline import ope_folder
 from offbench.train import DEFAULT_RUNS, parse_seeds
-
-OPE_FOLDER = "ope"  # the default --out inside the runs folder
 
 
 def _split(values: list[str] | None) -> list[str] | None:
@@ -25,11 +24,12 @@ def _split(values: list[str] | None) -> list[str] | None:
     return names or None
 
 
-def _out_folder(runs: str, out: str | None) -> Path:
-    """``--out``, or ``<runs>/ope`` unless that lands in the committed leaderboard."""
+def _out_folder(runs: str, out: str | None, dataset_id: str) -> Path:
+    """``--out``, or ``<runs>/ope/<dataset>`` (where ``leaderboard build`` finds it)
+    unless that lands in the committed leaderboard."""
     if out is not None:
         return Path(out)
-    default = Path(runs) / OPE_FOLDER
+    default = ope_folder(runs, dataset_id)
     if committed_root(default) is not None:
         raise InvalidInputError(f"--out defaults to {default}, inside the committed "
                                 "leaderboard: pass --out DIR")
@@ -51,7 +51,8 @@ def ope_cmd(
         "--estimators", help="Estimators, comma-separated (default: fqe,init_q,td,agree; "
         "Q-based ones are skipped for agents without Q-values unless named).")] = None,
     out: Annotated[str | None, typer.Option("--out", help="Folder for one JSON per run, "
-                                            "ope.json and ope.md (default: <runs>/ope).")] = None,
+                                            "ope.json and ope.md (default: <runs>/ope/<dataset folder>, where "
+                                            "`leaderboard build` reads it).")] = None,
     fqe_updates: Annotated[int, typer.Option("--fqe-updates", help="FQE gradient updates.")
                            ] = FQEConfig().updates,
     fqe_seed: Annotated[int, typer.Option("--fqe-seed", help="FQE's seed.")] = 0,
@@ -59,8 +60,9 @@ def ope_cmd(
 ) -> None:
     """Offline policy evaluation: estimate trained policies' values from the data alone (FQE, the agent's own initial-state Q, TD error, action agreement), with exact errors on grid worlds.
 
-    Reads the complete runs of --dataset that keep a checkpoint (committed
-    runs keep none), writes one JSON per run, ope.json and an ope.md table
+    Reads the complete runs of --dataset that keep a checkpoint, or the
+    final weights of a run packed with `leaderboard pack --keep-weights`
+    (the committed v1 runs keep neither), writes one JSON per run, ope.json and an ope.md table
     with DOPE metrics (abs error, Spearman's rho, regret@1) when there are
     3 runs or more.
 
@@ -77,7 +79,7 @@ def ope_cmd(
     data = load_dataset(dataset)
     found = find_runs(Path(runs), data, _split(algos), parse_seeds(seeds) if seeds else None)
     plan = check_runs(found, ests, explicit=names is not None)
-    folder = claim_folder(_out_folder(runs, out))
+    folder = claim_folder(_out_folder(runs, out, data.id))
     doc = run_ope(found, plan, data, folder)
     if json_out:
         print_json(doc)

@@ -123,6 +123,10 @@ def pack_cmd(
     drop_checkpoints: Annotated[bool, typer.Option(
         "--drop-checkpoints", help=f"Delete the runs' {CHECKPOINT} files (an archive keeps "
         "none; qerror needs them, so run it first).")] = False,
+    keep_weights: Annotated[bool, typer.Option(
+        "--keep-weights", help=f"Replace each run's {CHECKPOINT} by its final networks "
+        "only (no optimizer state: about a quarter of the size), which the archive keeps "
+        "for `offbench ope` and load_agent; a packed run cannot be resumed.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print what was written as JSON.")] = False,
 ) -> None:
     """Pack each dataset's run folders into one archive, <runs>/<dataset>.tar.gz,
@@ -136,7 +140,7 @@ def pack_cmd(
 
     Example: `offbench leaderboard pack --runs leaderboards/runs`.
     """
-    result = pack_runs(runs, drop_checkpoints=drop_checkpoints)
+    result = pack_runs(runs, drop_checkpoints=drop_checkpoints, keep_weights=keep_weights)
     if json_out:
         print_json(result)
         return

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from offbench.agents import spec
-from offbench.data.split import validation_split
+from offbench.data.split import DEFAULT_FRACTION, Split, validation_split
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write
 from offbench.ope.base import Estimator, normalized
@@ -29,16 +29,35 @@ from offbench.runs import (
     CONFIG,
     EVALS,
     SUMMARY,
+    WEIGHTS,
     has_file,
+    has_weights,
     load_agent,
     parse_jsonl,
     run_file,
     run_json,
     stored_runs,
+    with_split_defaults,
 )
 
 KIND = "offbench-ope/1"
-SPLIT_FRACTION = 0.1  # held-out episodes for the TD error (the agents trained on all data)
+OPE_FILE = "ope.json"  # the whole document, beside one JSON per run and ope.md
+
+
+def run_split(run: RunRef, dataset) -> tuple[Split | None, dict[str, Any]]:
+    """The held-out episodes a run's estimates score on, and what the estimate records:
+    the run's own split when it trained on the training episodes only (``split = train``
+    in its protocol), else the default split of data it also trained on."""
+    proto = with_split_defaults(run_json(run.path, CONFIG).get("protocol") or {})
+    trained_on_all = proto["split"] != "train"
+    fraction = DEFAULT_FRACTION if trained_on_all else float(proto["split_fraction"])
+    seed = 0 if trained_on_all else int(proto["split_seed"])
+    if not dataset.sha256:
+        return None, {}
+    split = validation_split(dataset, fraction, seed)
+    return split, {"fraction": fraction, "seed": seed,
+                   "heldout_episodes": int(len(split.heldout_episodes)),
+                   "trained_on_heldout": trained_on_all}
 
 
 @dataclass(frozen=True)
@@ -101,9 +120,10 @@ def check_runs(runs: list[RunRef], estimators: list[Estimator], explicit: bool
     without Q-values. With the default set, those are left out of that run's row."""
     plan = {}
     for run in runs:
-        if not (run.path / CHECKPOINT).is_file():
+        if not has_weights(run.path):
             raise InvalidInputError(
-                f"run {run.rel} has no {CHECKPOINT} (committed runs keep none): train your "
+                f"run {run.rel} has no {CHECKPOINT} or {WEIGHTS} (the committed v1 runs keep "
+                "neither; `offbench leaderboard pack --keep-weights` keeps them): train your "
                 f"own with `offbench eval --algo {run.algo} --dataset "
                 f"{run.rel.split('/')[0].replace('__', '/')} --seeds {run.seed}` and pass "
                 "--runs runs")
@@ -127,7 +147,7 @@ def online_score(run: RunRef) -> dict[str, Any]:
 def estimate_run(run: RunRef, agent: Any, dataset, estimators: list[Estimator],
                  grid=None) -> dict[str, Any]:
     """Every estimator's result on one run, with exact V^pi and errors on a grid world."""
-    split = validation_split(dataset, SPLIT_FRACTION) if dataset.sha256 else None
+    split, split_record = run_split(run, dataset)
     heldout = None if split is None else split.heldout
     # The grid worlds' data are one-step samples from every state, not episodes from S:
     # value the policy from S, where its online score starts.
@@ -138,7 +158,10 @@ def estimate_run(run: RunRef, agent: Any, dataset, estimators: list[Estimator],
         start = time.perf_counter()
         res = (est.estimate(agent, dataset, heldout=heldout, initial=initial)
                if est.estimates_value else est.estimate(agent, dataset, heldout=heldout))
-        entry = {**res.to_json(), "seconds": round(time.perf_counter() - start, 3)}
+        entry = {**res.to_json(), "seconds": round(time.perf_counter() - start, 3),
+                 # how a reader (the leaderboard's offline selection) ranks by it
+                 "higher_is_better": bool(est.higher_is_better),
+                 "estimates_value": bool(est.estimates_value)}
         if grid is not None and est.estimates_value:
             gamma = float(res.details.get("gamma") or res.details.get("config", {}).get(
                 "gamma") or agent_gamma(agent))
@@ -156,10 +179,7 @@ def estimate_run(run: RunRef, agent: Any, dataset, estimators: list[Estimator],
                       for g, t in exact.items()} or None,
             "initial_states": "the env's start state" if grid is not None
             else "the dataset's episode starts",
-            "split": None if split is None else {
-                "fraction": SPLIT_FRACTION, "seed": 0,
-                "heldout_episodes": int(len(split.heldout_episodes)),
-                "trained_on_heldout": True}}
+            "split": split_record or None}
 
 
 def run_ope(runs: list[RunRef], plan: dict[str, list[Estimator]], dataset, out: Path
@@ -177,7 +197,7 @@ def run_ope(runs: list[RunRef], plan: dict[str, list[Estimator]], dataset, out: 
     summary = {"kind": KIND, "dataset": {"id": dataset.id, "sha256": dataset.sha256},
                "grid_world": grid is not None, "runs": [d["run"] for d in docs],
                "metrics": dope_table(docs, names, kinds)}
-    atomic_write(out / "ope.json", json.dumps({**summary, "per_run": docs}, indent=2,
+    atomic_write(out / OPE_FILE, json.dumps({**summary, "per_run": docs}, indent=2,
                                               sort_keys=True) + "\n")
     atomic_write(out / "ope.md", render_markdown(dataset, docs, names, summary["metrics"]))
     return {**summary, "per_run": docs, "out": str(out)}
@@ -214,6 +234,10 @@ def render_markdown(dataset, docs: list[dict[str, Any]], names: list[str],
     """The per-run table (normalized points; TD error and agreement as they are) and the
     DOPE metrics; on a grid world also exact V^pi and each value estimate's exact error."""
     grid = any(d["exact"] for d in docs)
+    held = {(d.get("split") or {}).get("trained_on_heldout") for d in docs} - {None}
+    trained = ("the agents trained on all the data" if held == {True} else
+               "the agents never saw them" if held == {False} else
+               "some agents trained on them: see each run's split")
     head = ["run", "online"] + names
     if grid:
         head += ["V^pi exact"] + [f"{n} error" for n in names
@@ -221,8 +245,8 @@ def render_markdown(dataset, docs: list[dict[str, Any]], names: list[str],
     lines = [f"# Offline policy evaluation: {dataset.id}", "",
              "Value estimates (fqe, init_q) and online scores in normalized points "
              "(a discounted value on the undiscounted references' scale); td = mean squared "
-             "TD error on held-out episodes (lower is better; the agents trained on all the "
-             "data); agree = share of the data's actions the policy takes.", "",
+             f"TD error on held-out episodes (lower is better; {trained}); agree = share "
+             "of the data's actions the policy takes.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for d in docs:
         cells = [d["run"], _f(d["online"]["normalized"])]

@@ -6,7 +6,8 @@ sha256, member and run counts); every reader (``leaderboard build``, ``compare``
 ``qerror``, the sweep's plan) reads archives as it reads folders (``offbench.runs.store``).
 
 Per dataset: the complete runs' files (config, evals, metrics, summary; an archive keeps
-no checkpoint) are merged with the runs already in its archive, written to a temp file
+no checkpoint, but with ``--keep-weights`` each run's final networks, ``offbench.runs``'
+weights file, for ``offbench ope``) are merged with the runs already in its archive, written to a temp file
 and renamed over the archive, read back and compared, recorded in the index, and only
 then are those run folders removed. An incomplete run (no summary yet) stays a folder,
 for the sweep to finish. Anything pack cannot keep (a symlink, a file an archive has no
@@ -30,12 +31,14 @@ from offbench.runs import (
     ARCHIVE_SUFFIX,
     CHECKPOINT,
     INDEX,
-    RECORD_FILES,
+    PACKED_FILES,
     SUMMARY,
+    WEIGHTS,
     IndexEntry,
     Refused,
     StoredRun,
     archive_members,
+    final_weights_bytes,
     folder_runs,
     load_archive,
     locked,
@@ -65,22 +68,27 @@ def _refuse(what: str, fix: str) -> InvalidInputError:
     return InvalidInputError(f"cannot pack: {what}; {fix} (nothing was packed)")
 
 
-def _run_files(run: StoredRun, drop_checkpoints: bool, dropped: list[str]) -> dict[str, bytes]:
-    """The files of a complete plain run that an archive keeps."""
+def _run_files(run: StoredRun, drop_checkpoints: bool, dropped: list[str],
+               keep_weights: bool = False) -> dict[str, bytes]:
+    """The files of a complete plain run that an archive keeps; with ``keep_weights``
+    its checkpoint becomes its final weights (offbench.runs knows their format)."""
     if run.problem:
         raise _refuse(f"{run.rel}: {run.problem}", "replace it with the run's own files")
     extra = sorted(n for n in os.listdir(run.path) if not n.startswith(".")
-                   and n not in RECORD_FILES)  # hidden: the lock and dead writers' temp files
+                   and n not in PACKED_FILES)  # hidden: the lock and dead writers' temp files
+    files = {}
     for name in extra:
-        if name == CHECKPOINT and drop_checkpoints:
+        if name == CHECKPOINT and (drop_checkpoints or keep_weights):
             dropped.append(f"{run.rel}/{name}")
+            if keep_weights:
+                files[WEIGHTS] = final_weights_bytes(run.path / CHECKPOINT)
         else:
             raise _refuse(f"{run.rel} holds {name}, which an archive does not keep",
-                          "move it out of the runs folder, or pass --drop-checkpoints to "
-                          "delete checkpoints (qerror needs them: run it first)"
+                          "move it out of the runs folder, or pass --keep-weights to keep "
+                          "only the final networks or --drop-checkpoints to delete "
+                          "checkpoints (qerror needs them: run it first)"
                           if name == CHECKPOINT else "move it out of the run folder")
-    files = {}
-    for name in RECORD_FILES:
+    for name in PACKED_FILES:
         try:
             files[name] = read_regular(run.path / name)
         except FileNotFoundError:
@@ -96,7 +104,8 @@ def _complete(run: StoredRun) -> bool:
     return run.problem is not None or os.path.lexists(run.path / SUMMARY)
 
 
-def plan_pack(root: Path, drop_checkpoints: bool) -> list[DatasetPack]:
+def plan_pack(root: Path, drop_checkpoints: bool, keep_weights: bool = False
+              ) -> list[DatasetPack]:
     """Every dataset folder with runs, read and checked; refuses before anything is written."""
     _, problem = read_index(root)
     if problem:
@@ -110,7 +119,7 @@ def plan_pack(root: Path, drop_checkpoints: bool) -> list[DatasetPack]:
     plans = []
     for folder, runs in sorted(by_folder.items()):
         dropped: list[str] = []
-        new = {r.rel: _run_files(r, drop_checkpoints, dropped) for r in runs}
+        new = {r.rel: _run_files(r, drop_checkpoints, dropped, keep_weights) for r in runs}
         plan = DatasetPack(folder, new, {}, dropped)
         path = root / plan.archive
         if os.path.lexists(path):
@@ -152,13 +161,16 @@ def _write(root: Path, plan: DatasetPack, index: dict[str, IndexEntry]) -> dict[
             "dropped": plan.dropped}
 
 
-def pack_runs(runs: str | Path, drop_checkpoints: bool = False) -> dict[str, Any]:
+def pack_runs(runs: str | Path, drop_checkpoints: bool = False, keep_weights: bool = False
+              ) -> dict[str, Any]:
     """Pack every dataset folder of a runs folder into its archive (see the module doc).
-    Returns each archive written (none when there is nothing new: packing is idempotent)."""
+    ``keep_weights``: each checkpoint becomes the run's final weights, which ``offbench
+    ope`` and ``load_agent`` read from the archive. Returns each archive written (none
+    when there is nothing new: packing is idempotent)."""
     root = Path(runs)
     if not root.is_dir():
         raise InvalidInputError(f"no runs folder at '{root}'; pass --runs DIR")
-    plans = plan_pack(root, drop_checkpoints)
+    plans = plan_pack(root, drop_checkpoints, keep_weights)
     index, _ = read_index(root)
     written = [_write(root, plan, index) for plan in plans]
     archives = [p.name for p in root.iterdir() if p.name.endswith(ARCHIVE_SUFFIX)

@@ -1,7 +1,8 @@
 """Like-for-like: runs are compared, ranked or scored together only under one protocol.
 
 A run's protocol, for this purpose, is what moves its score: updates, evaluation cadence
-and episodes, precision (runs without one are fp32) and the dataset's sha256. ``log_every``
+and episodes, precision (runs without one are fp32), the split trained on (runs without
+one trained on all the data) and the dataset's sha256. ``log_every``
 only thins the metrics log and is left out. Runs that differ are refused together unless
 the caller allows mixing, and the refusal names which runs differ and how, e.g.
 ``dql seeds 0-4: 10000 updates; diql seeds 0-4: 3000 updates``.
@@ -16,10 +17,11 @@ from typing import Any
 from offbench.errors import BadProtocolError
 from offbench.flags import flag_for
 from offbench.report.runs_index import Run, algo_folder, scan_runs
-from offbench.runs import COMPARED
+from offbench.runs import COMPARED, SPLIT_DEFAULTS, with_split_defaults
 from offbench.train.protocol import RunProtocol
 
-KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "dataset_sha256")
+KEYS = ("num_updates", "eval_every", "eval_episodes", "precision", "split", "split_fraction",
+        "split_seed", "dataset_sha256")
 # How each command narrows the runs it reads, for the refusals' fixes.
 SELECT = {"compare": "compare fewer --algos", "leaderboard build": "pick --datasets",
           "qerror": "pick --algos and --seeds", "compare --run-missing": "compare fewer --algos"}
@@ -29,10 +31,11 @@ COMMAND_FLAGS = ("--steps", "--eval-every", "--eval-episodes")
 
 def protocol_of(run: Run) -> dict[str, Any]:
     """The fields of ``KEYS`` for one run."""
-    proto = run.protocol
+    proto = with_split_defaults(run.protocol)  # runs from before the split: all the data
     return {"num_updates": proto.get("num_updates"), "eval_every": proto.get("eval_every"),
             "eval_episodes": proto.get("eval_episodes"),
             "precision": proto.get("precision") or "fp32",
+            **{k: proto[k] for k in SPLIT_DEFAULTS},
             "dataset_sha256": run.dataset_sha256}
 
 
@@ -45,6 +48,8 @@ def _word(key: str, value: Any) -> str:
         return f"{value} eval episodes"
     if key == "dataset_sha256":
         return f"data sha256 {str(value)[:12]}"
+    if key in SPLIT_DEFAULTS:
+        return f"{key} {value}"
     return str(value)
 
 
@@ -125,7 +130,7 @@ def planned_protocol(existing: list[Run], overrides: dict[str, Any], where: str,
     user gave on top; a flag that would make them differ is refused (unless mixing is
     allowed), naming the runs and the flag."""
     check_like_for_like(existing, where, allow_mixed, command)
-    asked, _ = RunProtocol.split(overrides)
+    asked, _ = RunProtocol.from_overrides(overrides)
     given = {k for k in overrides if k in {f.name for f in dataclasses.fields(RunProtocol)}}
     if not existing or mixed(existing):
         return asked

@@ -41,7 +41,8 @@ from offbench.train.protocol import RunProtocol
 DEFAULT_OUT = Path("runs") / "submit"  # + the method's name
 RUNS, TABLES = "runs", "leaderboard"
 # What must match the baselines (the data's sha256 is the training's own check).
-COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision")
+COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision", "split", "split_fraction",
+            "split_seed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +157,7 @@ def _budget(updates: int | None) -> dict[str, int]:
 
 def planned_protocol(cell: Cell) -> dict[str, Any]:
     """The fields of :data:`COMPARED` a cell will train with."""
-    proto, _ = RunProtocol.split(cell.settings)
+    proto, _ = RunProtocol.from_overrides(cell.settings)
     return {k: getattr(proto, k) for k in COMPARED}
 
 

@@ -19,18 +19,20 @@ module is the one place that defers it.
 
 from __future__ import annotations
 
-from offbench.runs.agent import load_agent, run_record
-from offbench.runs.checkpoint import load_checkpoint, save_checkpoint
+from offbench.runs.agent import has_weights, load_agent, run_record
+from offbench.runs.checkpoint import final_weights_bytes, load_checkpoint, save_checkpoint
 from offbench.runs.files import (
     CHECKPOINT,
     CONFIG,
     EVALS,
     LOCK,
     METRICS,
+    PACKED_FILES,
     RECORD_FILES,
     RUN_FILES,
     SUMMARY,
     TB_DIR,
+    WEIGHTS,
     History,
     RunFiles,
     append_jsonl,
@@ -60,7 +62,15 @@ from offbench.runs.reuse import (
     standing,
 )
 from offbench.runs.schema import RunFileError, RunIds, check_run, damage, folder_files, folder_seed
-from offbench.runs.settings import COMPARED, MAX_SEEDS, PROTOCOL_KEYS, spelled
+from offbench.runs.settings import (
+    COMPARED,
+    MAX_SEEDS,
+    PROTOCOL_KEYS,
+    SPLIT_DEFAULTS,
+    SPLITS,
+    spelled,
+    with_split_defaults,
+)
 from offbench.runs.store import (
     ARCHIVE_SUFFIX,
     INDEX,
@@ -99,6 +109,7 @@ __all__ = [
     "MAX_FILE_BYTES",
     "MAX_SEEDS",
     "METRICS",
+    "PACKED_FILES",
     "PROTOCOL_KEYS",
     "RECORD_FILES",
     "RUN_FILES",
@@ -107,9 +118,12 @@ __all__ = [
     "RunFiles",
     "RunGroup",
     "RunIds",
+    "SPLITS",
+    "SPLIT_DEFAULTS",
     "SUMMARY",
     "StoredRun",
     "TB_DIR",
+    "WEIGHTS",
     "append_jsonl",
     "archive_members",
     "archive_paths",
@@ -121,12 +135,14 @@ __all__ = [
     "damage",
     "damaged",
     "ensure_writable",
+    "final_weights_bytes",
     "folder_files",
     "folder_runs",
     "folder_seed",
     "git_commit",
     "has_file",
     "has_run_files",
+    "has_weights",
     "is_complete",
     "load_agent",
     "load_archive",
@@ -155,6 +171,7 @@ __all__ = [
     "standing",
     "stop_when_orphaned",
     "stored_runs",
+    "with_split_defaults",
     "write_index",
     "write_json",
     "write_run_files",

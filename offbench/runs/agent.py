@@ -17,18 +17,24 @@ import torch
 from offbench.agents import config_class, config_options, get_algo, make_config
 from offbench.envs import make_env
 from offbench.errors import InvalidInputError
-from offbench.runs.checkpoint import load_checkpoint
-from offbench.runs.files import CHECKPOINT, CONFIG, read_json
+from offbench.runs.checkpoint import load_checkpoint, load_weights, restore_state
+from offbench.runs.files import CHECKPOINT, CONFIG, WEIGHTS
+from offbench.runs.store import has_file, run_file, run_json
+
+
+def has_weights(run_dir: str | Path) -> bool:
+    """Whether a run keeps networks to load: its checkpoint, or a packed run's weights."""
+    return (Path(run_dir) / CHECKPOINT).is_file() or has_file(run_dir, WEIGHTS)
 
 
 def run_record(run_dir: Path) -> dict[str, Any]:
     """A trained run's config record; one line when the folder is no trained run."""
-    for name in (CONFIG, CHECKPOINT):
-        if not (run_dir / name).is_file():
-            raise InvalidInputError(
-                f"{run_dir} holds no {name}: not a run folder (offbench.fit and `offbench "
-                "eval` write one per seed, under <out>/<dataset>/<algo>/seed<k>)")
-    config = read_json(run_dir / CONFIG)
+    if not has_file(run_dir, CONFIG) or not has_weights(run_dir):
+        name = CONFIG if not has_file(run_dir, CONFIG) else f"{CHECKPOINT} (or {WEIGHTS})"
+        raise InvalidInputError(
+            f"{run_dir} holds no {name}: not a run folder (offbench.fit and `offbench "
+            "eval` write one per seed, under <out>/<dataset>/<algo>/seed<k>)")
+    config = run_json(run_dir, CONFIG)
     if not isinstance(config, dict) or not isinstance(config.get("config"), dict):
         raise InvalidInputError(f"{run_dir / CONFIG} is not a run's {CONFIG}")
     return config
@@ -48,7 +54,8 @@ def _dims(record: dict[str, Any]) -> tuple[int, int]:
 
 def load_agent(run_dir: str | Path, device: str = "cpu",
                dims: tuple[int, int] | None = None):
-    """The agent of a run folder, with the weights of its last checkpoint, ready to ``act``.
+    """The agent of a run folder, with the weights of its last checkpoint (or, in a packed
+    run, of its weights file), ready to ``act``.
 
     ``device`` replaces the device it trained on; ``dims`` (obs_dim, num_actions) spares
     building the environment when the caller knows them. Fields an older config held
@@ -68,8 +75,12 @@ def load_agent(run_dir: str | Path, device: str = "cpu",
     if "device" in known:
         saved["device"] = device
     config = make_config(cls, saved)
-    state = load_checkpoint(run_dir / CHECKPOINT)["agent"]
     with torch.random.fork_rng(devices=[]):  # building draws initial weights: keep the caller's RNG
         agent = cls(config, *(dims or _dims(record)))
+    if (run_dir / CHECKPOINT).is_file():
+        state = load_checkpoint(run_dir / CHECKPOINT)["agent"]
+    else:  # a packed run's final networks; the rest (optimizers) as freshly built
+        kept = load_weights(run_file(run_dir, WEIGHTS), run_dir / WEIGHTS)["agent"]
+        state = restore_state(agent.state_dict(), kept)
     agent.load_state_dict(state)
     return agent

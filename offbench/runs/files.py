@@ -5,6 +5,9 @@
         metrics.jsonl   one line per log interval: {"update": u, <metric>: mean, ...}
         evals.jsonl     one line per evaluation: {"update", "returns", "mean_return", "normalized"}
         checkpoint.pt   agent + optimizer + RNG state at the last evaluation (for --resume)
+        weights.pt      instead of checkpoint.pt in a packed run (``leaderboard pack
+                        --keep-weights``): the final networks only, enough to act and
+                        to be scored by ``offbench ope``, not to resume
         summary.json    written last; a run without it is incomplete
         .lock           held while a process writes the folder
         tb/             with --logger tensorboard: one TensorBoard event file (a copy of
@@ -33,11 +36,14 @@ METRICS = "metrics.jsonl"
 EVALS = "evals.jsonl"
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
+WEIGHTS = "weights.pt"
 LOCK = ".lock"
 TB_DIR = "tb"  # <run_dir>/tb/: the TensorBoard event file of one seed
 RUN_FILES = (CONFIG, METRICS, EVALS, CHECKPOINT, SUMMARY)
 # A run's record: what reports read and an archive keeps (no checkpoint).
 RECORD_FILES = (CONFIG, EVALS, METRICS, SUMMARY)
+# What an archive may hold: the record and, kept by ``pack --keep-weights``, the weights.
+PACKED_FILES = (*RECORD_FILES, WEIGHTS)
 # One seed's run files: name -> bytes (config, metrics, evals, checkpoint, summary, and a
 # logger's files by their path in the run folder, e.g. "tb/events.out.tfevents...").
 RunFiles = dict[str, bytes]

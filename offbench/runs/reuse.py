@@ -25,7 +25,7 @@ from offbench.runs.files import (
     read_json,
     run_path,
 )
-from offbench.runs.settings import COMPARED, PROTOCOL_KEYS, spelled
+from offbench.runs.settings import COMPARED, PROTOCOL_KEYS, spelled, with_split_defaults
 from offbench.runs.store import has_file, run_json
 
 
@@ -119,7 +119,8 @@ def _identity(algo: Any, config: dict, protocol: dict, dataset: dict | None = No
     out = {"algo": algo}
     if dataset is not None:
         out.update({"dataset": dataset["id"], "dataset sha256": dataset["sha256"]})
-    out.update({k: v for k, v in protocol.items() if k in PROTOCOL_KEYS and k != "num_updates"})
+    out.update({k: v for k, v in with_split_defaults(protocol).items()
+                if k in PROTOCOL_KEYS and k != "num_updates"})
     out.update({k: v for k, v in sorted(config.items()) if k not in PROTOCOL_KEYS})
     return json.loads(json.dumps(out, default=str))
 
@@ -143,13 +144,15 @@ def _recorded(path: Path) -> tuple[Any, dict, dict, dict]:
 
 def recorded_protocol(run_dir: Path) -> dict[str, Any]:
     """What a complete run's config says of the fields a score depends on (a run from
-    before ``precision`` existed is fp32); reads folders and archives alike."""
+    before ``precision`` existed is fp32, one from before the split trained on all the
+    data); reads folders and archives alike."""
     config = run_json(run_dir, CONFIG) if has_file(run_dir, CONFIG) else {}
     proto = dict(config.get("protocol") or {}) if isinstance(config, dict) else {}
     summary = run_json(run_dir, SUMMARY)
     if isinstance(summary, dict) and summary.get("num_updates") is not None:
         proto["num_updates"] = summary["num_updates"]
     proto.setdefault("precision", "fp32")
+    proto = with_split_defaults(proto)
     return {k: proto.get(k) for k in COMPARED}
 
 

@@ -126,7 +126,9 @@ def _check_protocol_fields(obj: dict, where: str) -> None:
     _optional_number(obj, "num_updates", where, 1, MAX_UPDATES, True)
     _optional_number(obj, "eval_every", where, 1, MAX_UPDATES, True)
     _optional_number(obj, "eval_episodes", where, 1, MAX_EPISODES, True)
-    _optional_text(obj, ("precision",), where)
+    _optional_text(obj, ("precision", "split"), where)
+    _optional_number(obj, "split_fraction", where, 0, 1)
+    _optional_number(obj, "split_seed", where, 0, MAX_SEED, True)
 
 
 def check_config(config: Any) -> dict[str, Any]:

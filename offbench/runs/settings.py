@@ -10,14 +10,27 @@ from __future__ import annotations
 
 from typing import Any
 
+from offbench.data.split import DEFAULT_FRACTION
 from offbench.flags import own_flag
 
 # More seeds than this is a typo (0-100000), not an experiment; each seed is a run folder.
 MAX_SEEDS = 1000
 # The protocol fields config.json records (num_updates aside, a resume may extend it).
-PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision")
+PROTOCOL_KEYS = ("num_updates", "eval_every", "eval_episodes", "log_every", "precision",
+                 "split", "split_fraction", "split_seed")
 # The protocol fields a score depends on (log_every only thins the metrics log).
-COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision")
+COMPARED = ("num_updates", "eval_every", "eval_episodes", "precision", "split",
+            "split_fraction", "split_seed")
+# What the agent trains on: every transition, or the training episodes of the dataset's
+# validation split (offbench.data.split).
+SPLITS = ("all", "train")
+# A run recorded before the split existed trained on all the data.
+SPLIT_DEFAULTS = {"split": "all", "split_fraction": DEFAULT_FRACTION, "split_seed": 0}
+
+
+def with_split_defaults(protocol: dict[str, Any]) -> dict[str, Any]:
+    """A recorded protocol with the split fields an older run lacks (it trained on all)."""
+    return {**SPLIT_DEFAULTS, **protocol}
 
 
 def spelled(name: str, value: Any) -> str:

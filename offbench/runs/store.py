@@ -35,7 +35,7 @@ from typing import Any
 
 from offbench.errors import DamagedDataError
 from offbench.fs import NotRegularFileError, atomic_write, open_regular
-from offbench.runs.files import RECORD_FILES, damaged
+from offbench.runs.files import PACKED_FILES, damaged
 
 ARCHIVE_SUFFIX = ".tar.gz"
 INDEX = "index.json"
@@ -163,7 +163,7 @@ def _member_rel(member: tarfile.TarInfo, stem: str) -> tuple[str, str]:
     parts = name.split("/")
     if name.startswith("/") or "\\" in name or any(p in ("", ".", "..") for p in parts):
         raise Refused(f"member {name!r} has an unsafe name")
-    if len(parts) != 4 or parts[0] != stem or parts[3] not in RECORD_FILES \
+    if len(parts) != 4 or parts[0] != stem or parts[3] not in PACKED_FILES \
             or any(p.startswith(".") for p in parts):
         raise Refused(f"member {name!r} is not {stem}/<algo>/seed<k>/<run file>")
     if member.size > MAX_FILE_BYTES:
@@ -274,7 +274,7 @@ def _subfolders(folder: Path, rel: str) -> tuple[list[tuple[str, Path]], list[St
 
 def _unsafe_file(run_dir: Path) -> str | None:
     """Why a run folder's files cannot be read as they are, or None."""
-    for name in RECORD_FILES:
+    for name in PACKED_FILES:
         try:
             mode = os.lstat(run_dir / name).st_mode
         except OSError:

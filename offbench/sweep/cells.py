@@ -72,7 +72,7 @@ class Cell:
 
     @property
     def num_updates(self) -> int:
-        return RunProtocol.split(self.settings)[0].num_updates
+        return RunProtocol.from_overrides(self.settings)[0].num_updates
 
     def root(self, runs: str | Path) -> Path:
         """The runs folder this cell's runs go in. A grid point has its own beside it,
@@ -277,7 +277,7 @@ def standing(cell: Cell, runs: str | Path) -> tuple[list[int], dict[int, RunFile
     budget is refused, never silently mixed in. A run with a checkpoint resumes from it;
     one without starts again (its few log lines are replaced on write-back).
     """
-    protocol = RunProtocol.split(cell.settings)[0]
+    protocol = RunProtocol.from_overrides(cell.settings)[0]
     todo, ship = [], {}
     for seed in cell.seeds:
         run_dir = cell.path(runs, seed)

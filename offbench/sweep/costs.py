@@ -129,7 +129,7 @@ def records_under(runs: str | Path) -> list[dict[str, Any]]:
 
 def cell_seconds(cell: Cell, cal: Calibration, recorded: dict[str, float]) -> float:
     """One cell's wall time in a worker, under ``cal``."""
-    proto, _ = RunProtocol.split(cell.settings)
+    proto, _ = RunProtocol.from_overrides(cell.settings)
     k = len(cell.seeds)
     per_episode = recorded.get(cell.dataset, cal.eval_s[cell.algo])
     evals = math.ceil(proto.num_updates / proto.eval_every)

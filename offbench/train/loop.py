@@ -35,6 +35,7 @@ from offbench.envs.evaluate import (
 from offbench.errors import DivergedError, OffbenchError
 from offbench.runs import RunGroup, provenance
 from offbench.train import progress
+from offbench.train.datasplit import training_data
 from offbench.train.precision import autocast, check_supported
 from offbench.train.protocol import RunProtocol
 
@@ -124,7 +125,7 @@ def _build(agent_cls, dataset, group: RunGroup):
     torch.set_flush_denormal(True)
     torch.manual_seed(config.seed)
     skip_dynamo_import()
-    data = Transitions.from_dataset(dataset, device)
+    data = training_data(dataset, group.protocol, device)
     stack = stacked_agent(agent_cls, configs, data.obs.shape[1], dataset.num_actions)
     generators = [torch.Generator(device=device).manual_seed(c.seed) for c in configs]
     if group.resumed:

@@ -13,15 +13,26 @@ from typing import Any
 from offbench import fs
 from offbench.agents import get_algo, make_config
 from offbench.agents.config import MAX_EVAL_EPISODES, option, validate
+from offbench.data.split import DEFAULT_FRACTION
 from offbench.errors import InvalidInputError
 from offbench.flags import flag_for
 from offbench.runs.files import METRICS
-from offbench.runs.settings import MAX_SEEDS
+from offbench.runs.settings import MAX_SEEDS, SPLITS
 from offbench.train.precision import check_precision
 
 
 def _check_precision(name: str, value: str) -> None:
     check_precision(value)
+
+
+def _real(key: str, value: Any) -> float:
+    """A float protocol field from a TOML number or a ``--set`` string."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    try:
+        return float(str(value).strip())
+    except ValueError:
+        raise InvalidInputError(f"{flag_for(key)} must be a number, got {value!r}") from None
 
 
 @dataclass(frozen=True)
@@ -39,12 +50,26 @@ class RunProtocol:
     log_every: int = option(100, f"updates averaged per {METRICS} line", lo=1)
     # "bf16": mixed precision (offbench.train.precision)
     precision: str = option("fp32", "fp32 or bf16", check=_check_precision)
+    # "train": the agent sees only the training episodes of the dataset's validation split
+    # (offbench.data.split), so the held-out ones can select a policy (offbench ope)
+    split: str = option("all", "train on all the data, or only on the training split",
+                        choices=SPLITS)
+    split_fraction: float = option(DEFAULT_FRACTION, "share of episodes held out (split = "
+                                   "train)", lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    split_seed: int = option(0, "the split's seed (split = train)", lo=0)
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.split == "all" and (self.split_fraction, self.split_seed) != (
+                DEFAULT_FRACTION, 0):
+            # One meaning per setting: with all the data trained on, no split exists.
+            raise InvalidInputError(
+                "split_fraction and split_seed apply only with split = train; drop them or "
+                f"add {flag_for('split')} train")
 
     @classmethod
-    def split(cls, overrides: dict[str, Any] | None) -> tuple[RunProtocol, dict[str, Any]]:
+    def from_overrides(cls, overrides: dict[str, Any] | None
+                       ) -> tuple[RunProtocol, dict[str, Any]]:
         """(protocol, the agent's own overrides) from ``--set``-style overrides."""
         if "seed" in (overrides or {}):
             # Each run's config gets its seed from the seed list; a --set seed would be
@@ -53,11 +78,11 @@ class RunProtocol:
             raise InvalidInputError(
                 f"seed={seed} cannot be set as an option: each run's seed comes from --seeds "
                 f"(seeds= in Python, seeds in a protocol file); drop it and pass --seeds {seed}")
-        agent, mine, text = {}, {}, {}
+        agent, mine, text, real = {}, {}, {}, {}
         kinds = {f.name: type(f.default) for f in dataclasses.fields(cls)}
         for key, value in (overrides or {}).items():
             kind = kinds.get(key)
-            target = mine if kind is int else text if kind is str else agent
+            target = {int: mine, str: text, float: real}.get(kind, agent)
             target[key] = value
         try:
             parsed = {k: int(v) for k, v in mine.items()}
@@ -65,7 +90,8 @@ class RunProtocol:
             key = next(k for k, v in mine.items() if not str(v).strip().lstrip("-").isdigit())
             raise InvalidInputError(
                 f"{flag_for(key)} must be a positive integer, got {mine[key]!r}") from None
-        return cls(**parsed, **{k: str(v).strip() for k, v in text.items()}), agent
+        return cls(**parsed, **{k: str(v).strip() for k, v in text.items()},
+                   **{k: _real(k, v) for k, v in real.items()}), agent
 
     @classmethod
     def of_config(cls, config: Any) -> RunProtocol:
@@ -85,8 +111,8 @@ def resolve_options(algo: str, overrides: dict[str, Any] | None,
     """(run protocol, agent config) that ``overrides`` ask for, every value checked: the
     one reading of ``--set``-style options, so a sweep can refuse a bad one before any
     cell starts, as ``run_seeds`` does before its first update."""
-    split, agent_over = RunProtocol.split(overrides)
-    protocol = protocol or split
+    asked, agent_over = RunProtocol.from_overrides(overrides)
+    protocol = protocol or asked
     return protocol, protocol.apply_to(make_config(get_algo(algo), agent_over))
 
 

@@ -26,6 +26,7 @@ from offbench import data, engine, runs
 from offbench.agents import spec
 from offbench.errors import InvalidInputError, OffbenchError
 from offbench.train import progress
+from offbench.train.datasplit import training_rows
 from offbench.train.loop import check_trainable, skip_dynamo_import, train_stacked
 from offbench.train.precision import check_supported
 from offbench.train.protocol import RunProtocol, check_memory
@@ -345,8 +346,8 @@ def run_seeds(request: TrainRequest, report: progress.Reporter | None = None
     """``offbench eval``: one run per seed of ``request`` (its options checked when it was
     built, :meth:`TrainRequest.build`).
 
-    The rest a user can get wrong (precision on this device, out, dataset, memory, a
-    folder in use) is checked here before the first update. Returns each seed's summary
+    The rest a user can get wrong (precision on this device, out, dataset, its split,
+    memory, a folder in use) is checked here before the first update. Returns each seed's summary
     with ``run_dir``; a plain rerun keeps complete runs (``already_complete``).
     ``report``: progress events of a one-process plan go there instead of a display
     (``offbench sweep`` forwards them from its workers to its own view). Each worker
@@ -359,6 +360,7 @@ def run_seeds(request: TrainRequest, report: progress.Reporter | None = None
     dataset_id = request.dataset_id
     dataset = data.load_dataset(dataset_id, download=dataset_id in data.catalog_entries())
     check_trainable(dataset)
+    training_rows(dataset, protocol)  # a split this dataset cannot have: refused here
     seeds, workers, stack_seeds = list(request.seeds), request.workers, request.stack_seeds
     job = _Job(request.algo, dataset, config, protocol, out, False, request.resume, {},
                request.loggers)
