@@ -34,7 +34,7 @@ from offbench.data import catalog_entries
 from offbench.errors import InvalidInputError
 from offbench.fs import atomic_write, temp_name
 from offbench.report import curves as curve_mod
-from offbench.report import stats
+from offbench.report import offline, stats
 from offbench.report.folders import REGENERATE, claim_folder, tables_folder
 from offbench.report.protocols import check_like_for_like
 from offbench.report.runs_index import Run, RunIndex, dataset_folder, scan_runs
@@ -280,6 +280,7 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
            f"{doc['mixed_protocols']}"] if doc.get("mixed_protocols") else []),
         *label_lines(doc),
         *grid_lines(doc, out),
+        *offline.split_lines(proto),
         "",
         f"Scores are the final {unit}.",
         "",
@@ -302,6 +303,7 @@ def render_markdown(doc: dict[str, Any], out: Path | None = None) -> str:
         lines.append("| (no complete runs) | | | | | | | | |")
     lines += ["", f"![learning curves]({table_file(Path(), ds['dataset_id'], 'png')})", "",
               doc["curves"], ""]
+    lines += offline.markdown_lines(doc)
     lines += excluded_section(doc["excluded"])
     return "\n".join(lines) + "\n"
 
@@ -492,6 +494,7 @@ def write_dataset(index: RunIndex, did: str, out: Path, curves: bool, window: in
                   seed: int, mixed: str | None = None, label: str | None = None) -> list[str]:
     """One dataset's .json/.csv/.md (and .png) files; returns their names."""
     doc = dataset_doc(index, did, out, reps, seed, mixed=mixed, window=window)
+    offline.add_offline_selection(doc, index.root)  # only where OPE results exist
     if label:
         doc["label"] = label
     files = {"json": dump_json(doc), "csv": render_csv(doc), "md": render_markdown(doc, out)}

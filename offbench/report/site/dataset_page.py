@@ -16,9 +16,10 @@ from offbench.agents.registry import display_label, display_order
 from offbench.report.compare import _pairs
 from offbench.report.curves import mean_band, seed_curves
 from offbench.report.leaderboard import _fmt, _listing, grid_lines
+from offbench.report.offline import split_lines
 from offbench.report.palette import algo_color
 from offbench.report.runs_index import Run, RunIndex, dataset_folder
-from offbench.report.site import qerror_section
+from offbench.report.site import ope_section, qerror_section
 from offbench.report.site.html import cell, dl, esc, figure, layout_of, rounded, table
 from offbench.runs import CONFIG
 
@@ -118,6 +119,8 @@ def header_items(doc: dict[str, Any], card: str | None) -> list[tuple[str, str]]
                                              f"{doc['mixed_protocols']}")))
     if doc.get("label"):
         items.append(("submission", esc(doc["label"])))
+    for line in split_lines(proto):  # runs trained on the training split only
+        items.append(("split", esc(line.removeprefix("- split: "))))
     for line in grid_lines(doc, None)[:1]:  # the facts; the pictures are on the card
         items.append(("grid world", esc(line.removeprefix("- "))))
     if card:
@@ -227,6 +230,7 @@ def render(doc: dict[str, Any], index: RunIndex | None, card: str | None, window
     if not doc["rows"]:
         body.append("<p>No complete runs.</p>\n")
     body.append(qerror_section.render(qerror, did))
+    body.append(ope_section.render(doc))  # only where OPE results exist
     body.append("<h2>Learning curves</h2>\n")
     if has_runs:
         for div, fig in curve_figures(index, did, window, reps, seed):
