@@ -21,18 +21,20 @@ module is the one place that defers it.
 
 from __future__ import annotations
 
-from offbench.runs.agent import load_agent, run_record
-from offbench.runs.checkpoint import load_checkpoint, save_checkpoint
+from offbench.runs.agent import has_weights, load_agent, run_record
+from offbench.runs.checkpoint import final_weights_bytes, load_checkpoint, save_checkpoint
 from offbench.runs.files import (
     CHECKPOINT,
     CONFIG,
     EVALS,
     LOCK,
     METRICS,
+    PACKED_FILES,
     RECORD_FILES,
     RUN_FILES,
     SUMMARY,
     TB_DIR,
+    WEIGHTS,
     History,
     RunFiles,
     append_jsonl,
@@ -79,7 +81,16 @@ from offbench.runs.scores import (
     rule_score,
     summary_scores,
 )
-from offbench.runs.settings import COMPARED, DEFAULTS, MAX_SEEDS, PROTOCOL_KEYS, spelled
+from offbench.runs.settings import (
+    COMPARED,
+    DEFAULTS,
+    MAX_SEEDS,
+    PROTOCOL_KEYS,
+    SPLIT_DEFAULTS,
+    SPLITS,
+    spelled,
+    with_split_defaults,
+)
 from offbench.runs.store import (
     ARCHIVE_SUFFIX,
     INDEX,
@@ -121,6 +132,7 @@ __all__ = [
     "MAX_FILE_BYTES",
     "MAX_SEEDS",
     "METRICS",
+    "PACKED_FILES",
     "PROTOCOL_KEYS",
     "RECORD_FILES",
     "RUN_FILES",
@@ -130,9 +142,12 @@ __all__ = [
     "RunGroup",
     "RunIds",
     "SCORE_RULES",
+    "SPLITS",
+    "SPLIT_DEFAULTS",
     "SUMMARY",
     "StoredRun",
     "TB_DIR",
+    "WEIGHTS",
     "append_jsonl",
     "archive_members",
     "archive_paths",
@@ -146,12 +161,14 @@ __all__ = [
     "damaged",
     "ensure_writable",
     "final_eval_record",
+    "final_weights_bytes",
     "folder_files",
     "folder_runs",
     "folder_seed",
     "git_commit",
     "has_file",
     "has_run_files",
+    "has_weights",
     "is_complete",
     "last_mean",
     "load_agent",
@@ -186,6 +203,7 @@ __all__ = [
     "stop_when_orphaned",
     "stored_runs",
     "summary_scores",
+    "with_split_defaults",
     "write_index",
     "write_json",
     "write_run_files",

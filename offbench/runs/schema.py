@@ -127,7 +127,9 @@ def _check_protocol_fields(obj: dict, where: str) -> None:
     _optional_number(obj, "eval_every", where, 1, MAX_UPDATES, True)
     _optional_number(obj, "eval_episodes", where, 1, MAX_EPISODES, True)
     _optional_number(obj, "final_eval_episodes", where, 0, MAX_EPISODES, True)
-    _optional_text(obj, ("precision",), where)
+    _optional_text(obj, ("precision", "split"), where)
+    _optional_number(obj, "split_fraction", where, 0, 1)
+    _optional_number(obj, "split_seed", where, 0, MAX_SEED, True)
 
 
 def _check_machine(obj: dict, where: str) -> None:
