@@ -239,7 +239,7 @@ def collect(study: Study, points: Sequence[int], rule: str = "point"
         root = cell.root(study.runs)
         if root not in indexes:
             indexes[root] = scan_runs(root) if root.is_dir() else None
-        index, every = indexes[root], RunProtocol.split(cell.settings)[0].eval_every
+        index, every = indexes[root], RunProtocol.from_overrides(cell.settings)[0].eval_every
         runs = [r for r in (index.select(cell.dataset, cell.algo) if index else [])
                 if r.seed in cell.seeds]
         mine = [[score_at(r.evals, p, every, rule) for p in points] for r in runs]
@@ -267,7 +267,7 @@ def regeneration_cost(protocol: str | Path, cal: Calibration, slots: int,
     def cost(budgets: dict[str, int]) -> float:
         out = []
         for c in cells:
-            have = RunProtocol.split(c.settings)[0]
+            have = RunProtocol.from_overrides(c.settings)[0]
             b = budgets.get(family_of(c.dataset), max(budgets.values()))
             evals = max(1, have.num_updates // have.eval_every)
             out.append(dataclasses.replace(c, settings={
