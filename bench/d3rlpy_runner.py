@@ -5,12 +5,16 @@
     scratch/d3rlpy-venv/bin/python bench/d3rlpy_runner.py fit --data X.npz --algo dqn \
         --seeds 0,2,4 --updates 10000 --eval-every 500 --episodes 10 --env CartPole-v1
 
+``--algo`` is ``dqn``, ``cql`` (DiscreteCQL, alpha 1) or ``bcq`` (DiscreteBCQ with offbench's
+bcq settings: threshold 0.3, logit penalty 0.01, an imitation net of its own).
+
 ``train`` times ``fit`` on the arrays offbench exported (same batch, 2x256 MLP, Adam
 lr 3e-4) and prints one JSON line {"updates_per_s": ...}; ``eval`` times d3rlpy's own
 evaluator (``evaluate_qlearning_with_environment``) on CartPole-v1 and prints
 {"env_steps_per_s": ...}; ``fit`` is a user's whole job for ``bench/e2e.py``: one
 ``fit`` per seed, one after another, with an ``EnvironmentEvaluator`` every
-``--eval-every`` steps, and prints {"seeds": [...], "first_update_at": ...}.
+``--eval-every`` steps, and prints {"seeds": [...], "first_update_at": ...} (each seed's
+final and every evaluation's return).
 Standard library + d3rlpy only: offbench is not installed here.
 """
 
@@ -22,8 +26,15 @@ import time
 
 import numpy as np
 
+# offbench's bcq defaults: threshold 0.3, logit penalty 1e-2 (the BCQ authors' code; d3rlpy's
+# own beta is 0.5) and an imitation MLP of its own (d3rlpy shares Q's hidden layers by default).
+BCQ = {"action_flexibility": 0.3, "beta": 0.01, "share_encoder": False}
 
-def build(algo: str, batch: int, hidden: list[int], lr: float, dataset, threads: int):
+
+def build(algo: str, batch: int, hidden: list[int], lr: float, dataset, threads: int,
+          target_every: int | None = None):
+    """d3rlpy's DQN, DiscreteCQL or DiscreteBCQ with offbench's network and optimizer;
+    ``target_every`` replaces d3rlpy's default hard-copy interval (8000 updates)."""
     import d3rlpy
     import torch
 
@@ -35,10 +46,15 @@ def build(algo: str, batch: int, hidden: list[int], lr: float, dataset, threads:
         "encoder_factory": d3rlpy.models.VectorEncoderFactory(hidden_units=hidden),
         "gamma": 0.99,
     }
+    if target_every is not None:
+        common["target_update_interval"] = target_every
     if algo == "dqn":
-        model = d3rlpy.algos.DQNConfig(**common).create(device="cpu:0")
+        config = d3rlpy.algos.DQNConfig(**common)
+    elif algo == "bcq":
+        config = d3rlpy.algos.DiscreteBCQConfig(**BCQ, **common)
     else:
-        model = d3rlpy.algos.DiscreteCQLConfig(alpha=1.0, **common).create(device="cpu:0")
+        config = d3rlpy.algos.DiscreteCQLConfig(alpha=1.0, **common)
+    model = config.create(device="cpu:0")
     model.build_with_dataset(dataset)
     return model
 
@@ -153,7 +169,8 @@ def fit_seeds(args) -> dict:
     for seed in (int(s) for s in args.seeds.split(",")):
         start = time.perf_counter()
         d3rlpy.seed(seed)
-        model = build(args.algo, args.batch, args.hidden, args.lr, dataset, args.threads)
+        model = build(args.algo, args.batch, args.hidden, args.lr, dataset, args.threads,
+                      args.target_every)
         env = gym.make(args.env)
         env.reset(seed=seed)
         results = model.fit(
@@ -162,7 +179,8 @@ def fit_seeds(args) -> dict:
             save_interval=10**9, callback=stamp,
             evaluators={"environment": d3rlpy.metrics.EnvironmentEvaluator(
                 env, n_trials=args.episodes)})
-        out.append({"seed": seed, "final_return": float(results[-1][1]["environment"]),
+        returns = [float(metrics["environment"]) for _, metrics in results]
+        out.append({"seed": seed, "final_return": returns[-1], "returns": returns,
                     "evaluations": len(results), "fit_s": time.perf_counter() - start})
     return {"algo": args.algo, "seeds": out, "first_update_at": first[0] if first else None}
 
@@ -171,7 +189,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("mode", choices=("train", "eval", "fit"))
     p.add_argument("--data")
-    p.add_argument("--algo", choices=("dqn", "cql"), default="dqn")
+    p.add_argument("--algo", choices=("dqn", "cql", "bcq"), default="dqn")
     p.add_argument("--updates", type=int, default=1000)
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--batch", type=int, default=256)
@@ -183,6 +201,8 @@ def main() -> None:
     p.add_argument("--seeds", default="0", help="fit: seeds to run one after another")
     p.add_argument("--eval-every", type=int, default=500, help="fit: steps per epoch")
     p.add_argument("--env", default="CartPole-v1", help="fit: the env to evaluate on")
+    p.add_argument("--target-every", type=int, default=None,
+                   help="updates between hard target copies (default: d3rlpy's, 8000)")
     args = p.parse_args()
     modes = {"train": train, "eval": evaluate, "fit": fit_seeds}
     print(json.dumps(modes[args.mode](args)), flush=True)

@@ -11,7 +11,8 @@ runs it, by the wall clock around a whole command:
   --eval-episodes 10`` into a fresh ``--out`` in a temp folder, with the engine's own
   defaults for workers and stacking (whatever the engine is when this runs);
 - d3rlpy 2.8.1, its best 2-core set-up: two processes of one torch thread each, seeds
-  split 3 + 2, each process running ``DQN`` / ``DiscreteCQL.fit`` seed after seed with an
+  split 3 + 2, each process running ``DQN`` / ``DiscreteCQL`` / ``DiscreteBCQ.fit`` (for
+  ``--algos`` dql, cql, bcq) seed after seed with an
   ``EnvironmentEvaluator`` (10 episodes) every 500 steps, no logger, no progress bar, on
   the same arrays (batch 256, 2x256 MLP, Adam lr 3e-4: bench/train.py's configuration).
 
@@ -48,7 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATASET = "offbench/cartpole/dqlrnd-v0"
 SEEDS = 5
 EVAL_EVERY, EPISODES = 500, 10
-THEIRS = {"dql": "dqn", "cql": "cql"}
+THEIRS = {"dql": "dqn", "cql": "cql", "bcq": "bcq"}
 
 
 def offbench_cmd() -> list[str]:

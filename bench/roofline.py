@@ -1,6 +1,6 @@
 """The machine's fp32 GEMM peak on 1 and 2 cores, and the train loop's share of it.
 
-    python bench/roofline.py [--rounds 3] [--updates 200] [--algos dql,cql,iql,diql]
+    python bench/roofline.py [--rounds 3] [--updates 200] [--algos dql,cql,iql,diql,bcq]
 
 Three measurements, each run in fresh single-thread processes, 1 alone and then 2 at
 once (the two start their timed part together, after their own warm-up), every
@@ -37,7 +37,7 @@ import torch
 from train import ACTIONS, BATCH, HIDDEN, OBS, warm_agent
 from updates import cartpole_like
 
-ALGOS = ["dql", "cql", "iql", "diql"]
+ALGOS = ["dql", "cql", "iql", "diql", "bcq"]
 SEEDS = 5
 GEMM = 256  # the bare loop's square size: hidden width and batch
 RND_HIDDEN, RND_OUT = (128, 128), 32  # DIQL's defaults
@@ -71,6 +71,7 @@ def update_flops(algo: str, seeds: int = SEEDS) -> int:
         "cql": f(q) + fb(q),
         "iql": f(q) + fb(v) + f(v) + fb(q),  # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd
         "diql": f(q, 2 * BATCH) + fb(v) + f(v) + 2 * f(rnd) + fb(q),  # + RND target, predictor
+        "bcq": 3 * f(q) + 2 * fb(q),  # Q(s'), G(s'), Q_hat(s'); Q(s), G(s) with backward
     }[algo]
     return seeds * per_seed
 

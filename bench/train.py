@@ -6,9 +6,9 @@ The configuration of issue 5: CartPole-v1, 100k transitions (uniform random poli
 batch 256, 2x256 MLP, Adam lr 3e-4. Each round measures, interleaved, our loop body
 (one on-device batch gather + ``agent.update``, as ``offbench.train`` runs it) with 1
 and 2 torch threads, five seeds as one stacked model, five seeds over two worker
-processes (3 + 2 stacked, one thread each), d3rlpy's ``DQN.fit`` / ``DiscreteCQL.fit``
-on the same arrays in their own venv, and the ceiling: the update's matrix products
-alone. Prints medians over rounds and each figure as a fraction of its ceiling.
+processes (3 + 2 stacked, one thread each), d3rlpy's ``DQN.fit`` / ``DiscreteCQL.fit`` /
+``DiscreteBCQ.fit`` on the same arrays in their own venv, and the ceiling: the update's
+matrix products alone. Prints medians over rounds and each figure as a fraction of its ceiling.
 A figure, never a test.
 
 Every measurement is timed in ``--blocks`` equal blocks (d3rlpy's through its per-step
@@ -37,7 +37,7 @@ from offbench.agents import get_algo, make_config
 from offbench.agents.base import Transitions
 from offbench.agents.batched import stacked_agent
 
-ALGOS = ["dql", "cql", "iql", "diql", "bc"]
+ALGOS = ["dql", "cql", "iql", "diql", "bc", "bcq"]
 BATCH, HIDDEN, OBS, ACTIONS = 256, (256, 256), 4, 2
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -170,6 +170,7 @@ def gemm_ceiling(algo: str, seeds: int | None = None, reps: int = 300) -> dict[s
         "bc": lambda: fb(q),
         "iql": lambda: f(q) + fb(v) + f(v) + fb(q),  # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd
         "diql": lambda: f(q, 2 * BATCH) + fb(v) + f(v) + 2 * f(rnd) + fb(q),
+        "bcq": lambda: 3 * f(q) + 2 * fb(q),  # Q(s'), G(s'), Q_hat(s'); Q(s), G(s) with bwd
     }
     seconds = passes[algo]()
     return {"round": (seeds or 1) / seconds[0], "best": (seeds or 1) / seconds[1]}
@@ -257,7 +258,7 @@ def main() -> None:
             for kind in fig:
                 fig[kind].setdefault(key, []).append(value[kind])
 
-    theirs = {"dql": "dqn", "cql": "cql"}
+    theirs = {"dql": "dqn", "cql": "cql", "bcq": "bcq"}
     for r in range(args.rounds):
         print(f"round {r + 1}/{args.rounds}", file=sys.stderr, flush=True)
         for threads in (1, 2):

@@ -17,7 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ALGOS = ("dql", "cql", "iql", "diql", "bc")
+ALGOS = ("dql", "cql", "iql", "diql", "bc", "bcq")
 MODES = {"stacked": ("0-1", "on"), "unstacked": ("0-1", "off"), "single": ("0", "on")}
 COMPARED = ("metrics.jsonl", "evals.jsonl")
 

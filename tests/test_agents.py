@@ -150,7 +150,7 @@ def test_entry_point_plugins_are_found(monkeypatch):
 
 
 def test_builtin_specs_are_the_one_source():
-    assert list(ALGOS) == reg.builtin_names() == ["dql", "cql", "iql", "diql", "bc"]
+    assert list(ALGOS) == reg.builtin_names() == ["dql", "cql", "iql", "diql", "bc", "bcq"]
     for name in ALGOS:
         s = spec(name)
         cls = s.load()
@@ -227,10 +227,21 @@ def test_make_config_parses_and_validates():
     ("diql", "rnd_lr", "inf", "rnd_lr must be a finite number >= 0"),
     ("diql", "rnd_hidden", "0", "rnd_hidden must be comma-separated integers"),
     ("diql", "rnd_updates", "-1", "rnd_updates must be an integer from 0"),
+    ("bcq", "threshold", "1", "threshold must be a number in [0, 1)"),
+    ("bcq", "threshold", "-0.1", "threshold must be a number in [0, 1)"),
+    ("bcq", "logit_reg", "-1", "logit_reg must be a finite number >= 0"),
 ])
 def test_config_fields_are_checked_against_their_bounds(algo, key, value, match):
     with pytest.raises(InvalidInputError, match=re.escape(match)):
         make_config(get_algo(algo), {key: value})
+
+
+def test_bcq_takes_its_threshold_from_set_and_defaults_to_the_papers():
+    cls = get_algo("bcq")
+    cfg = make_config(cls, {})
+    assert (cfg.threshold, cfg.logit_reg, cfg.huber) == (0.3, 0.01, True)  # Huber: BCQ's own
+    assert make_config(cls, {"threshold": "0.1", "huber": "false"}).threshold == 0.1
+    assert make_config(get_algo("dql"), {}).huber is False  # the shared default is untouched
 
 
 def test_the_constructor_checks_too_and_normalizes():
@@ -391,7 +402,7 @@ def test_options_follow_the_method_that_implements_them():
         make_config(cql_variant, {"huber": True})
 
 
-@pytest.mark.parametrize("name", ["cql", "iql", "diql"])
+@pytest.mark.parametrize("name", ["cql", "iql", "diql", "bcq"])
 def test_builtins_that_rewrite_update_implement_the_shared_options(name):
     cfg = make_config(get_algo(name), {"huber": True, "target_update": "hard",
                                        "target_every": 7, "tau_polyak": 0.1})

@@ -41,7 +41,7 @@ def _assert_same_run(a, b):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-@pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc"])
+@pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc", "bcq"])
 def test_seed_i_of_a_stacked_run_is_seed_i_trained_alone(algo, cartpole, tmp_path):
     seeds = [3, 0, 5]
     configs = [dataclasses.replace(_cfg(algo), seed=s) for s in seeds]

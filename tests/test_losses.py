@@ -14,6 +14,7 @@ import torch
 
 from offbench.agents import get_algo, make_config
 from offbench.agents.base import Batch, expectile_loss
+from offbench.agents.bcq import allowed_actions
 from offbench.agents.cql import cql_penalty
 from offbench.agents.diql import diql_target, minmax_normalize
 from offbench.agents.dql import dql_target
@@ -154,6 +155,75 @@ def test_bc_loss_by_hand():
     m = _agent("bc").update(_batch())
     assert float(m["loss"]) == pytest.approx(_mean(ce))
     assert float(m["accuracy"]) == pytest.approx(1 / 3)  # argmax Q = 1, 0, 0 vs actions 0, 1, 0
+
+
+# BCQ's imitation logits. At threshold 0.3 (log 0.3 = -1.20): state 0 keeps only action 0
+# (gap -2), state 1 keeps both (gap -0.5), state 2 only action 0 (gap -2).
+G_LOGITS = [[1.0, -1.0], [0.0, 0.5], [0.0, -2.0]]
+
+
+def _huber(e: float) -> float:
+    return 0.5 * e * e if abs(e) < 1 else abs(e) - 0.5
+
+
+def _bcq(**overrides):
+    agent = _agent("bcq", **overrides)
+    _set_linear(agent.imitation, G_LOGITS)
+    return agent
+
+
+@pytest.mark.parametrize("logit_reg", [0.01, 0.5])
+def test_bcq_loss_by_hand(logit_reg):
+    # s' = 1: both allowed, the online Q picks a' = 0 (3 > -1), valued by Q_hat: 1.0, where
+    # DQN's max of Q_hat would take 4.0. s' = 0: only a' = 0 allowed (Q's argmax is 1):
+    # Q_hat 2.0. So y = 1 + 0.9 * 1 = 1.9, 0 (terminal), -1 + 0.9 * 2 = 0.8.
+    targets = [1.9, 0.0, 0.8]
+    errors = [Q[s][a] - y for (s, a, *_), y in zip(TRANSITIONS, targets, strict=True)]
+    assert errors == pytest.approx([-0.9, -1.0, -0.3])
+    ce = [-(G_LOGITS[s][a] - math.log(sum(math.exp(x) for x in G_LOGITS[s])))
+          for s, a, *_ in TRANSITIONS]
+    reg = _mean([x * x for s, *_ in TRANSITIONS for x in G_LOGITS[s]])  # 6.25 / 6
+    m = _bcq(logit_reg=logit_reg).update(_batch())
+    assert float(m["td_loss"]) == pytest.approx((0.405 + 0.5 + 0.045) / 3)  # Huber, the default
+    assert float(m["td_loss"]) == pytest.approx(_mean([_huber(e) for e in errors]))
+    assert float(m["imitation_loss"]) == pytest.approx(_mean(ce))
+    assert float(m["loss"]) == pytest.approx(_mean([_huber(e) for e in errors]) + _mean(ce)
+                                             + logit_reg * reg)
+    assert float(m["allowed_frac"]) == pytest.approx((0.5 + 1.0 + 0.5) / 3)
+    squared = _bcq(huber=False).update(_batch())
+    assert float(squared["td_loss"]) == pytest.approx(_td(targets))
+
+
+def test_bcq_at_threshold_0_is_double_dqn():
+    # Every action allowed: the online argmax a' = 0, 1, 1 at s' = 1, 2, 0 (Q_hat 1, -, 0).
+    targets = [1.0 + GAMMA * 1.0, 0.0, -1.0 + GAMMA * 0.0]
+    m = _bcq(threshold=0.0, huber=False).update(_batch())
+    assert float(m["td_loss"]) == pytest.approx(_td(targets))
+    assert float(m["allowed_frac"]) == 1.0
+
+
+def test_bcq_acts_by_q_among_the_allowed_actions_only():
+    eye = torch.eye(3)
+    assert _bcq().act(eye).tolist() == [0, 0, 0]  # state 0: Q prefers 1, G rules it out
+    assert _bcq(threshold=0.0).act(eye).tolist() == [1, 0, 0]  # plain argmax of Q
+    assert _bcq(threshold=0.999).act(eye).tolist() == [0, 1, 0]  # G's most likely action
+
+
+def test_allowed_actions_is_the_probability_ratio_test():
+    g = torch.Generator().manual_seed(0)
+    logits = 3 * torch.randn(500, 5, generator=g)
+    probs = torch.softmax(logits, dim=-1)
+    ratio = probs / probs.amax(-1, keepdim=True)
+    for threshold in (0.05, 0.3, 0.9):
+        mask = allowed_actions(logits, threshold)
+        clear = (ratio - threshold).abs() > 1e-5  # off the boundary, where rounding decides
+        assert torch.equal(mask[clear], (ratio > threshold)[clear])
+        assert mask.any(-1).all()  # the most likely action is always kept
+        assert mask.gather(-1, logits.argmax(-1, keepdim=True)).all()
+    assert allowed_actions(logits, 0.0).all()
+    # stacked (S, B, A) logits: the same mask per seed
+    stacked = torch.stack([logits[:250], logits[250:]])
+    assert torch.equal(allowed_actions(stacked, 0.3).reshape(500, 5), allowed_actions(logits, 0.3))
 
 
 def test_expectile_loss_is_asymmetric():

@@ -212,7 +212,7 @@ LEARN = {"num_updates": 2000, "eval_every": 1000, "eval_episodes": 10}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc"])
+@pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc", "bcq"])
 def test_each_algorithm_learns_cartpole_well_above_random(algo, tmp_path):
     """Random CartPole scores about 22; the fixture's behaviour data averages about 150."""
     ds = cartpole_dataset(steps=8000)

@@ -144,6 +144,11 @@ def expectile_loss(u: Tensor, expectile: float) -> Tensor:
     return (weight * u.pow(2)).mean(-1)
 
 
+def cross_entropy(logits: Tensor, actions: Tensor) -> Tensor:
+    """-E_D[log softmax(logits)[a_data]]: behaviour cloning's loss (BC, BCQ's imitation net)."""
+    return -pick(F.log_softmax(logits, dim=-1), actions).mean(-1)
+
+
 def pick(values: Tensor, actions: Tensor) -> Tensor:
     """values[..., a] for each row: Q(s, a_data) from Q(s, .)."""
     return values.gather(-1, actions.unsqueeze(-1)).squeeze(-1)

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
-from offbench.agents.base import AgentConfig, Batch, NetAgent, pick
+from offbench.agents.base import AgentConfig, Batch, NetAgent, cross_entropy
 
 
 class BC(NetAgent):
@@ -27,7 +26,7 @@ class BC(NetAgent):
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         logits = self.q(batch.obs)
-        loss = -pick(F.log_softmax(logits, dim=-1), batch.actions).mean(-1)  # cross-entropy
+        loss = cross_entropy(logits, batch.actions)
         self.step(self.q_opt, loss)
         self.after_update()
         accuracy = (logits.detach().argmax(-1) == batch.actions).float().mean(-1)

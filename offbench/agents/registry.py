@@ -261,8 +261,9 @@ def _register_builtins() -> None:
         ("iql", "offbench.agents.iql:IQL", True),
         ("diql", "offbench.agents.diql:DIQL", True),
         ("bc", "offbench.agents.bc:BC", False),  # a policy: its outputs are logits
+        ("bcq", "offbench.agents.bcq:BCQ", True),  # the standard discrete offline baseline
     ]
-    # The paper's order; the tables show the plain names (labels left empty).
+    # The paper's order, then BCQ; the tables show the plain names (labels left empty).
     for order, (name, entry, has_q) in enumerate(builtins):
         register(AlgoSpec(name, entry, stackable=True, has_q_values=has_q, order=order))
         _BUILTINS.append(name)

@@ -11,9 +11,10 @@ from __future__ import annotations
 import hashlib
 
 # The built-ins' colours: the palette's first five, in the paper's order (the colours the
-# committed curves drew them in when every built-in was on a board).
+# committed curves drew them in when every built-in was on a board), and BCQ's, one that
+# no other name is given (so no plug-in's colour moved when it joined).
 BUILTIN_COLORS = {"dql": "#1f77b4", "cql": "#d62728", "iql": "#2ca02c", "diql": "#ff7f0e",
-                  "bc": "#9467bd"}
+                  "bc": "#9467bd", "bcq": "#000000"}
 # For every other name: distinct from the built-ins' and from each other.
 OTHER_COLORS = ("#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf", "#393b79",
                 "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d")

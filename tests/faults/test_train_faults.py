@@ -178,7 +178,7 @@ def _same_state(a, b) -> bool:
     return a == b
 
 
-@pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc"])
+@pytest.mark.parametrize("algo", ["dql", "cql", "iql", "diql", "bc", "bcq"])
 def test_a_seed_is_the_same_in_every_stack_size(algo, tmp_path):
     """Training, evaluations and checkpoints of a seed alone and in stacks of 2, 4 and 5."""
     ds = cartpole_dataset(steps=1500)
