@@ -69,7 +69,7 @@ def update_flops(algo: str, seeds: int = SEEDS) -> int:
     per_seed = {
         "dql": f(q) + fb(q),  # Q_hat(s'); Q(s) with backward
         "cql": f(q) + fb(q),
-        "iql": f(q) + fb(v) + f(v) + fb(q),  # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd
+        "iql": f(q) + fb(v) + f(v) + 2 * fb(q),  # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd, pi(s)+bwd
         "diql": f(q, 2 * BATCH) + fb(v) + f(v) + 2 * f(rnd) + fb(q),  # + RND target, predictor
         "bcq": 3 * f(q) + 2 * fb(q),  # Q(s'), G(s'), Q_hat(s'); Q(s), G(s) with backward
     }[algo]

@@ -168,7 +168,8 @@ def gemm_ceiling(algo: str, seeds: int | None = None, reps: int = 300) -> dict[s
         "dql": lambda: f(q) + fb(q),  # Q_hat(s'), Q(s) with backward
         "cql": lambda: f(q) + fb(q),
         "bc": lambda: fb(q),
-        "iql": lambda: f(q) + fb(v) + f(v) + fb(q),  # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd
+        # Q_hat(s), V(s)+bwd, V(s'), Q(s)+bwd, and the AWR policy pi(s)+bwd (its default)
+        "iql": lambda: f(q) + fb(v) + f(v) + 2 * fb(q),
         "diql": lambda: f(q, 2 * BATCH) + fb(v) + f(v) + 2 * f(rnd) + fb(q),
         "bcq": lambda: 3 * f(q) + 2 * fb(q),  # Q(s'), G(s'), Q_hat(s'); Q(s), G(s) with bwd
     }

@@ -230,6 +230,7 @@ def test_make_config_parses_and_validates():
     ("bcq", "threshold", "1", "threshold must be a number in [0, 1)"),
     ("bcq", "threshold", "-0.1", "threshold must be a number in [0, 1)"),
     ("bcq", "logit_reg", "-1", "logit_reg must be a finite number >= 0"),
+    ("iql", "policy", "argmax", "policy='argmax': choose one of awr, greedy"),
 ])
 def test_config_fields_are_checked_against_their_bounds(algo, key, value, match):
     with pytest.raises(InvalidInputError, match=re.escape(match)):
@@ -242,6 +243,24 @@ def test_bcq_takes_its_threshold_from_set_and_defaults_to_the_papers():
     assert (cfg.threshold, cfg.logit_reg, cfg.huber) == (0.3, 0.01, True)  # Huber: BCQ's own
     assert make_config(cls, {"threshold": "0.1", "huber": "false"}).threshold == 0.1
     assert make_config(get_algo("dql"), {}).huber is False  # the shared default is untouched
+
+
+def test_iql_extracts_its_policy_by_awr_unless_asked_for_greedy():
+    cls = get_algo("iql")
+    awr = cls(make_config(cls, {"hidden": (8,)}), 4, 3)
+    greedy = cls(make_config(cls, {"hidden": (8,), "policy": "greedy"}), 4, 3)
+    assert awr.config.policy == "awr" and hasattr(awr, "pi")
+    assert greedy.config.policy == "greedy" and not hasattr(greedy, "pi")
+
+
+def test_a_recorded_config_without_a_changed_field_reads_as_its_old_default():
+    from offbench.agents.config import recorded_config
+
+    cls = get_algo("iql")
+    # A run recorded before IQL's default became AWR, without the field, acted greedily.
+    assert make_config(cls, recorded_config(cls.Config, {"expectile": 0.8})).policy == "greedy"
+    assert recorded_config(cls.Config, {"policy": "awr"})["policy"] == "awr"  # recorded wins
+    assert recorded_config(get_algo("dql").Config, {"lr": 1e-3}) == {"lr": 1e-3}
 
 
 def test_the_constructor_checks_too_and_normalizes():

@@ -12,7 +12,7 @@ import pytest
 from offbench.agents import get_algo, make_config
 from offbench.envs.evaluate import eval_seed
 from offbench.errors import OffbenchError
-from offbench.runs import read_jsonl, run_path
+from offbench.runs import load_agent, load_checkpoint, read_jsonl, run_path, save_checkpoint
 from offbench.train import parse_seeds, train
 from tests._agent_fixtures import cartpole_dataset, heuristic_action
 
@@ -156,6 +156,31 @@ def test_resume_with_changed_options_is_refused(cartpole, tmp_path):
     train("dql", cartpole, _cfg(num_updates=100), tmp_path / "r", quiet=True)
     with pytest.raises(OffbenchError, match="the run's lr is 0.0003, this command asks for 0.001; resume with --set lr=0.0003"):
         train("dql", cartpole, _cfg(num_updates=200, lr=1e-3), tmp_path / "r", resume=True)
+
+
+def _forget(run, field):
+    """The run as written before ``field`` existed: neither record holds it."""
+    record = json.loads((run / "config.json").read_text())
+    del record["config"][field]
+    (run / "config.json").write_text(json.dumps(record))
+    ckpt = load_checkpoint(run / "checkpoint.pt")
+    del ckpt["config"][field]
+    save_checkpoint(run / "checkpoint.pt", ckpt)
+
+
+def test_an_iql_run_recorded_without_policy_is_the_greedy_run_it_trained(cartpole, tmp_path):
+    run = tmp_path / "r"
+    train("iql", cartpole, _cfg("iql", num_updates=100, policy="greedy"), run, quiet=True)
+    _forget(run, "policy")
+    agent = load_agent(run, dims=(4, 2))  # IQL's default is AWR now: this one has no pi
+    assert agent.config.policy == "greedy" and not hasattr(agent, "pi")
+    (run / "summary.json").unlink()
+    with pytest.raises(OffbenchError, match="the run's policy is 'greedy', this command asks "
+                                            "for 'awr'; resume with --set policy=greedy"):
+        train("iql", cartpole, _cfg("iql", num_updates=200), run, resume=True)
+    resumed = train("iql", cartpole, _cfg("iql", num_updates=200, policy="greedy"), run,
+                    resume=True, quiet=True)
+    assert resumed["resumed_from"] == 100
 
 
 def test_existing_run_is_not_silently_overwritten(cartpole, tmp_path):

@@ -11,7 +11,13 @@ writes its ``target`` (and ``update``, for a new loss); see :mod:`offbench.agent
 from __future__ import annotations
 
 from offbench.agents.base import Agent, Batch, NetAgent, QAgent, Transitions
-from offbench.agents.config import AgentConfig, config_class, config_options, make_config
+from offbench.agents.config import (
+    AgentConfig,
+    config_class,
+    config_options,
+    make_config,
+    recorded_config,
+)
 from offbench.agents.registry import (
     AlgoSpec,
     algo_names,
@@ -27,7 +33,7 @@ from offbench.agents.registry import (
 __all__ = ["ALGOS", "Agent", "AgentConfig", "AlgoSpec", "Batch", "NetAgent", "QAgent",
            "Transitions", "algo_names", "algo_origin", "builtin_names", "config_class",
            "config_options", "display_order", "get_algo", "is_registered",
-           "make_config", "register", "spec"]
+           "make_config", "recorded_config", "register", "spec"]
 
 # The built-in algorithms' names and entry points, read off their specs (for help texts).
 ALGOS: dict[str, str] = {name: spec(name).entry_point for name in builtin_names()}

@@ -17,20 +17,37 @@ import torch
 from offbench.errors import InvalidInputError, OffbenchError, did_you_mean
 from offbench.flags import own_flag
 
+_NOTHING = object()  # ``absent`` not given: a run without the field used today's default
+
 
 def option(default: Any, help: str, choices: tuple[str, ...] | None = None, *,
            lo: float | None = None, hi: float | None = None, lo_open: bool = False,
            hi_open: bool = False, min_len: int | None = None, max_len: int | None = None,
-           check: Callable[[str, Any], None] | None = None) -> Any:
+           check: Callable[[str, Any], None] | None = None, absent: Any = _NOTHING) -> Any:
     """A config field with its help text (``offbench eval --list-options``) and its bounds.
 
     ``lo``/``hi`` bound a number, or each entry of a tuple of ints (``min_len`` and
     ``max_len`` bound its length); ``lo_open``/``hi_open`` exclude the bound itself.
     ``check(name, value)`` raises for anything a range cannot say (a device that must exist).
+    ``absent`` is for a field whose default changed: the value a recorded config that
+    lacks the field was trained with (:func:`recorded_config`), the old default.
     """
     meta = {"help": help, "choices": choices, "lo": lo, "hi": hi, "lo_open": lo_open,
             "hi_open": hi_open, "min_len": min_len, "max_len": max_len, "check": check}
+    if absent is not _NOTHING:
+        meta["absent"] = absent
     return field(default=default, metadata=meta)
+
+
+def recorded_config(cfg_cls: type, saved: dict[str, Any]) -> dict[str, Any]:
+    """A run's recorded agent config as it trained: each field it lacks whose default has
+    changed since (an ``absent`` value) filled with the old default, so an old run is
+    rebuilt and compared as what it was. Fields without one take today's default later."""
+    if not dataclasses.is_dataclass(cfg_cls):
+        return dict(saved)
+    then = {f.name: f.metadata["absent"] for f in dataclasses.fields(cfg_cls)
+            if "absent" in f.metadata}
+    return {**then, **saved}
 
 
 def check_device(name: str, value: str) -> None:

@@ -4,12 +4,16 @@
     y          = r + gamma (1 - d) V_phi(s')
     L_Q(theta) = E_D[(y - Q_theta(s, a))^2]
 
-Optional policy head (``policy=awr``), advantage-weighted regression:
+Policy extraction (``policy=awr``, the default), advantage-weighted regression:
     L_pi = -E_D[ min(exp(beta (Q_hat(s, a) - V_phi(s))), clip) log pi(a | s) ]
+    acts by argmax_a pi(a | s)
 
 Kostrikov, Nair & Levine, "Offline Reinforcement Learning with Implicit Q-Learning",
 ICLR 2022. As in their code, V is stepped first and the Q target uses the updated V.
-With discrete actions the greedy argmax of Q is a policy already, so it is the default.
+AWR is the published extraction and keeps IQL in-sample: pi is fitted to the data's
+actions only, so it never acts on Q at an action the data lacks. ``policy=greedy`` acts
+by argmax_a Q(s, a) over all actions instead: the earlier default, and what a run
+recorded without a ``policy`` field did.
 """
 
 from __future__ import annotations
@@ -42,8 +46,11 @@ def iql_target(r: Tensor, d: Tensor, gamma: float, v_next: Tensor) -> Tensor:
 class IQLConfig(AgentConfig):
     expectile: float = option(0.7, "expectile tau of the V regression (IQL paper: 0.7)",
                               lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    # AWR since issue 29 (the published, in-sample extraction); runs recorded without the
+    # field acted greedily, so a config that lacks it reads as greedy.
     policy: str = option(
-        "greedy", "act greedily on Q, or with an advantage-weighted policy head", ("greedy", "awr")
+        "awr", "act with the advantage-weighted policy head (IQL paper), or greedily on Q",
+        ("awr", "greedy"), absent="greedy",
     )
     awr_beta: float = option(3.0, "inverse temperature beta of AWR weights (IQL paper: 3.0)",
                              lo=0.0)
@@ -52,7 +59,7 @@ class IQLConfig(AgentConfig):
 
 
 class IQL(QAgent):
-    """Expectile V, Q backed up from V; optional AWR policy extraction."""
+    """Expectile V, Q backed up from V; AWR policy extraction (or greedy on Q)."""
 
     Config = IQLConfig
     stackable = True  # dim=-1 reductions only: stacked seeds train as one model
@@ -103,7 +110,7 @@ class IQL(QAgent):
 
     @torch.no_grad()
     def act(self, obs) -> Tensor:
-        """argmax of Q, or of the policy head when ``policy=awr``."""
+        """argmax of the policy head (``policy=awr``), or of Q (``policy=greedy``)."""
         if self.config.policy == "awr":
             return self.pi(self._obs(obs)).argmax(dim=-1)
         return self.q_values(obs).argmax(dim=-1)

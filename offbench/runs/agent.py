@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from offbench.agents import config_class, config_options, get_algo, make_config
+from offbench.agents import config_class, config_options, get_algo, make_config, recorded_config
 from offbench.envs import make_env
 from offbench.errors import InvalidInputError
 from offbench.runs.checkpoint import load_checkpoint
@@ -52,8 +52,9 @@ def load_agent(run_dir: str | Path, device: str = "cpu",
 
     ``device`` replaces the device it trained on; ``dims`` (obs_dim, num_actions) spares
     building the environment when the caller knows them. Fields an older config held
-    that the agent's config no longer has (the run protocol moved out) are dropped. A
-    plugin's algorithm must be installed, as it was for training.
+    that the agent's config no longer has (the run protocol moved out) are dropped, and
+    one it lacks whose default changed since reads as the old default (IQL's greedy
+    ``policy``). A plugin's algorithm must be installed, as it was for training.
     """
     run_dir = Path(run_dir)
     record = run_record(run_dir)
@@ -63,8 +64,9 @@ def load_agent(run_dir: str | Path, device: str = "cpu",
         raise InvalidInputError(
             f"{run_dir} was trained with {trained}, but algorithm '{record['algo']}' is now "
             f"{cls.__module__}:{cls.__qualname__}; install the package that trained it")
-    known = {o["name"] for o in config_options(config_class(cls))}
-    saved = {k: v for k, v in record["config"].items() if k in known}
+    cfg_cls = config_class(cls)
+    known = {o["name"] for o in config_options(cfg_cls)}
+    saved = {k: v for k, v in recorded_config(cfg_cls, record["config"]).items() if k in known}
     if "device" in known:
         saved["device"] = device
     config = make_config(cls, saved)

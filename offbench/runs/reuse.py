@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from offbench.agents.config import recorded_config
 from offbench.errors import BadProtocolError, DamagedDataError, OffbenchError
 from offbench.runs.checkpoint import load_checkpoint
 from offbench.runs.files import (
@@ -68,16 +69,22 @@ def run_difference(run_dir: Path, algo: str, config: Any, protocol: Any, dataset
     Compared, in this order: the algorithm, the dataset id, the dataset's sha256 (the
     file installed now against the one the run trained on), the run protocol (all but
     num_updates, which a resume may extend) and the agent config, as ``config.json``
-    records them and then, given ``ckpt``, as the checkpoint does. A ``config.json`` that
+    records them and then, given ``ckpt``, as the checkpoint does (a field a record lacks
+    whose default changed since counts as its old default). A ``config.json`` that
     is missing, unreadable or of the wrong shape is damage (raised), never trained past.
     The one comparison behind ``--resume``, a plain rerun's standing and the sweep's
     resumed cells (its workers resume through ``run_seeds``).
     """
     asked = _identity(algo, dataclasses.asdict(config), dataclasses.asdict(protocol),
                       {"id": dataset.id, "sha256": dataset.sha256})
-    records = [_identity(*_recorded(run_dir / CONFIG))]
+    have_algo, have_config, have_protocol, have_dataset = _recorded(run_dir / CONFIG)
+    # A field the run lacks is compared as the value it trained with (IQL's policy).
+    then = type(config)
+    records = [_identity(have_algo, recorded_config(then, have_config), have_protocol,
+                         have_dataset)]
     if ckpt is not None:
-        records.append(_identity(ckpt["algo"], ckpt["config"], ckpt.get("protocol") or {}))
+        records.append(_identity(ckpt["algo"], recorded_config(then, ckpt["config"]),
+                                 ckpt.get("protocol") or {}))
     for record in records:
         for name, have in record.items():
             if name in asked and have != asked[name]:
