@@ -41,7 +41,8 @@ SMALL = {**LEARN, "num_updates": 10000, "eval_every": 10000, "hidden": (64, 64),
 @pytest.mark.parametrize("algo", ["dql", "iql", "diql"])
 def test_value_learner_lifts_lunarlander_dqlrnd_far_above_random(algo, tmp_path):
     """Final returns at this setting, seeds 0-5 (2026-12-15): dql 5.1, -44.2, 93.0, -18.7,
-    29.7, -15.2; iql 35.7, 78.9, 99.4, 75.9, 22.5, 46.9; diql -7.3, -21.6, 8.5, 6.3, 193.2,
+    29.7, -15.2; iql 35.7, 78.9, 99.4, 75.9, 22.5, 46.9 (acting greedily on Q, its default
+    then; seed 0 with AWR, its default since, passes too); diql -7.3, -21.6, 8.5, 6.3, 193.2,
     171.6. The bar, -120, sits over 70 above random and over 75 below the worst seed."""
     ds = offbench.load_dataset(DQLRND, download=True)
     assert ds.metadata["ref_min_score"] == pytest.approx(RANDOM_RETURN, abs=0.01)
