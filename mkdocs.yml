@@ -45,6 +45,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Datasets and format: datasets.md
+  - MinAtar: minatar.md
   - Agents and writing a method: agents.md
   - A new method on the leaderboard: submit.md
   - Offline policy evaluation: ope.md
