@@ -7,7 +7,9 @@ A new method implements :class:`Agent` in one file: a ``Config`` dataclass (subc
 Nothing else in offbench needs to change: ``offbench eval --algo mypkg.mod:MyAgent``
 loads it. A Q-learning method is shortest as a :class:`QAgent` subclass: it inherits the
 TD update, stacked seeds, checkpoints and the shared options, and writes only its
-``target`` (Double DQN is one method).
+``target`` (Double DQN is one method). Observations always arrive as flat float32 rows;
+only an agent configured with ``encoder=conv`` is also built with ``obs_shape=`` (the
+image's (H, W, C)), so other agents never see the keyword.
 """
 
 from __future__ import annotations
@@ -23,9 +25,17 @@ from torch import Tensor, nn
 from offbench.agents.config import (
     TARGET_OPTIONS,
     AgentConfig,
+    check_encoder,
     option,  # noqa: F401  (re-exported)
 )
-from offbench.agents.nets import adam, frozen_copy, hard_update, mlp, polyak_update
+from offbench.agents.nets import (
+    adam,
+    encoder_net,
+    frozen_copy,
+    hard_update,
+    mlp,
+    polyak_update,
+)
 from offbench.errors import DamagedDataError
 
 
@@ -168,12 +178,18 @@ class NetAgent:
 
     Config = AgentConfig
     uses_target = True
-    supports = TARGET_OPTIONS  # after_update: Polyak or periodic hard copies into q_target
+    # after_update: Polyak or periodic hard copies into q_target; __init__ and mlp: the
+    # encoder of every network on s.
+    supports = (*TARGET_OPTIONS, "encoder")
 
     def __init__(self, config: AgentConfig, obs_dim: int, num_actions: int,
-                 stack_size: int | None = None) -> None:
+                 stack_size: int | None = None,
+                 obs_shape: tuple[int, ...] | None = None) -> None:
+        check_encoder(config, obs_shape)
         self.config = config
         self.obs_dim = int(obs_dim)
+        # The observation's own shape (an image's (H, W, C)); given when the encoder needs it.
+        self.obs_shape = None if obs_shape is None else tuple(int(d) for d in obs_shape)
         self.num_actions = int(num_actions)
         self.stack_size = stack_size
         self.device = torch.device(config.device)
@@ -187,13 +203,19 @@ class NetAgent:
         self.updates_done = 0
 
     def mlp(self, out_dim: int, hidden, in_dim: int | None = None) -> nn.Module:
-        """An MLP on observations (or ``in_dim`` inputs) on the device, stacked if ``stack_size``.
+        """A network on observations (or an MLP on ``in_dim`` inputs) on the device,
+        stacked if ``stack_size``. On observations it has the config's ``encoder``: the
+        MLP on the flat rows, or the conv layer first (``encoder=conv``).
 
         For a method's own networks (IQL's V); ``nets.adam(params, lr, self.stack_size)``
         is the matching optimizer, and both are checkpointed as attributes.
         """
-        in_dim = self.obs_dim if in_dim is None else in_dim
-        net = mlp(in_dim, out_dim, hidden, self.stack_size)  # nets.mlp, the module function
+        if in_dim is None:
+            encoder = getattr(self.config, "encoder", "mlp")
+            net = encoder_net(encoder, self.obs_shape, self.obs_dim, out_dim, hidden,
+                              self.stack_size)
+        else:
+            net = mlp(in_dim, out_dim, hidden, self.stack_size)  # nets.mlp, the module function
         return net.to(self.device)
 
     def _obs(self, obs: Tensor | np.ndarray) -> Tensor:

@@ -29,7 +29,7 @@ import torch
 from torch import Tensor
 
 from offbench.agents.base import QAgent
-from offbench.agents.config import check_options
+from offbench.agents.config import check_encoder, check_options, needs_obs_shape
 from offbench.agents.registry import check_constructor, own_stackable
 from offbench.errors import InvalidInputError
 
@@ -143,25 +143,30 @@ def _check_target(agent_cls: type) -> None:
             "write target (DQL's is max_a' Q_hat(s', a')) or an update of its own")
 
 
-def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions: int) -> Stack:
+def stacked_agent(agent_cls: type, configs: list[Any], obs_dim: int, num_actions: int,
+                  obs_shape: tuple[int, ...] | None = None) -> Stack:
     """An agent training ``len(configs)`` seeds at once, seed i initialized exactly as alone.
 
     ``configs`` differ only in ``seed``; the stacked agent keeps the first as its config.
     An agent that cannot stack trains one seed, wrapped as a stack of one. A constructor
     offbench cannot call, or a shared option the agent would ignore, is one line.
+    ``obs_shape`` (the observation's own shape) is passed on only when the config's
+    encoder needs it (:func:`~offbench.agents.config.needs_obs_shape`).
     """
     check_constructor(agent_cls, stacked=stackable(agent_cls))
     check_options(agent_cls, configs[0])
     _check_target(agent_cls)
+    check_encoder(configs[0], obs_shape)
+    shape = {"obs_shape": tuple(obs_shape)} if needs_obs_shape(configs[0]) else {}
     if not stackable(agent_cls):
         if len(configs) != 1:
             raise ValueError(f"{agent_cls.__name__} cannot stack {len(configs)} seeds")
         torch.manual_seed(configs[0].seed)
-        return Stack(StackOfOne(agent_cls(configs[0], obs_dim, num_actions)), None, 1)
+        return Stack(StackOfOne(agent_cls(configs[0], obs_dim, num_actions, **shape)), None, 1)
     singles = []
     for cfg in configs:
         torch.manual_seed(cfg.seed)
-        singles.append(agent_cls(cfg, obs_dim, num_actions).state_dict())
-    agent = agent_cls(configs[0], obs_dim, num_actions, stack_size=len(configs))
+        singles.append(agent_cls(cfg, obs_dim, num_actions, **shape).state_dict())
+    agent = agent_cls(configs[0], obs_dim, num_actions, stack_size=len(configs), **shape)
     agent.load_state_dict(stack_states(singles, agent.state_dict()))
     return Stack(agent, singles[0], len(configs))

@@ -61,6 +61,11 @@ def check_device(name: str, value: str) -> None:
         raise InvalidInputError(f"{name}={value}: unsupported device; use cpu, cuda[:N] or mps")
 
 
+# The observation encoders (offbench.agents.nets.encoder_net builds them).
+ENCODERS = ("mlp", "conv")
+# The conv encoder's kernel: an image smaller than this in height or width has no output.
+CONV_KERNEL = 3
+
 # Sizes that fit in memory by a wide margin; anything larger is a typo, refused up front.
 MAX_WIDTH = 16_384
 MAX_LAYERS = 16
@@ -103,6 +108,10 @@ class AgentConfig:
                                lo=0.0, hi=1.0, lo_open=True)
     target_every: int = option(1000, "updates between copies for target_update=hard", lo=1)
     huber: bool = option(False, "Huber (smooth L1) TD loss instead of squared error")
+    encoder: str = option(
+        "mlp", "observation encoder of every network on s: mlp (the flat observation) or conv "
+        "(image observations (H, W, C): one 3x3 convolution of 16 channels, ReLU, then the "
+        "hidden layers; MinAtar's network, Young & Tian 2019)", ENCODERS)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -115,8 +124,11 @@ class AgentConfig:
 # not count, as with ``stackable``); set off its default, an option nobody vouches for is
 # refused in one line, not silently ignored.
 TARGET_OPTIONS = ("target_update", "tau_polyak", "target_every")
+# ``encoder`` is implemented where the networks are built: ``mlp`` (NetAgent's builder)
+# and the constructor, which must take the ``obs_shape`` it needs and build with it.
 OPTION_METHODS: dict[str, tuple[str, ...]] = {
     "huber": ("update",), **{name: ("update", "after_update") for name in TARGET_OPTIONS},
+    "encoder": ("mlp", "__init__"),
 }
 
 
@@ -155,6 +167,26 @@ def check_options(agent_cls: type, config: Any) -> None:
         f"{agent_cls.__name__} does not implement {name}={getattr(config, name)!r} ({where} "
         f"does not list '{name}' in its supports); leave {name} at its default {default!r}"
     )
+
+
+def needs_obs_shape(config: Any) -> bool:
+    """Whether the agent is built with ``obs_shape=`` (the observation's shape) as well as
+    its flat ``obs_dim``: the conv encoder turns flat rows back into images. Other
+    encoders (and configs without one) build as before, so no other agent sees it."""
+    return getattr(config, "encoder", "mlp") == "conv"
+
+
+def check_encoder(config: Any, obs_shape: Any) -> None:
+    """Refuse, in one line, an encoder these observations cannot feed (conv on a vector)."""
+    if not needs_obs_shape(config):
+        return
+    shape = tuple(int(d) for d in obs_shape) if obs_shape is not None else None
+    if shape is None or len(shape) != 3 or min(shape[:2]) < CONV_KERNEL or shape[2] < 1:
+        shown = "unknown" if shape is None else str(shape)
+        raise InvalidInputError(
+            f"encoder=conv needs image observations (height, width, channels), at least "
+            f"{CONV_KERNEL}x{CONV_KERNEL}; these observations have shape {shown}: use "
+            "encoder=mlp")
 
 
 def config_class(agent_cls: type) -> type:

@@ -92,13 +92,18 @@ class DIQL(QAgent):
 
     Config = DIQLConfig
     stackable = True  # dim=-1 reductions only: stacked seeds train as one model
-    supports = ("huber", *TARGET_OPTIONS)  # its own update keeps td_loss and after_update
+    # Its own update keeps td_loss and after_update; its own __init__ builds V with mlp.
+    supports = ("huber", *TARGET_OPTIONS, "encoder")
 
     def __init__(self, config: DIQLConfig, obs_dim: int, num_actions: int,
-                 stack_size: int | None = None) -> None:
-        super().__init__(config, obs_dim, num_actions, stack_size)
+                 stack_size: int | None = None,
+                 obs_shape: tuple[int, ...] | None = None) -> None:
+        super().__init__(config, obs_dim, num_actions, stack_size, obs_shape)
         self.v = self.mlp(1, config.hidden)
         self.v_opt = adam(self.v.parameters(), config.lr, stack_size)
+        # RND stays an MLP on the flat row concat(s, onehot(a)) whatever the encoder: it
+        # only ranks distances to the dataset, and its normalizer standardizes each input
+        # (each pixel of an image), which a flat input keeps exact.
         self.rnd = RND(self.obs_dim + self.num_actions, config.rnd_hidden, config.rnd_out,
                        stack_size)
         self.rnd.to(self.device)

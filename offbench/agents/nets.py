@@ -14,8 +14,11 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.optim import optimizer as _torch_optimizer
+
+from offbench.agents.config import CONV_KERNEL
 
 # Both dims of a stacked weight at least this: its gradient is computed directly in the
 # weight's layout (see _WideLinear). Below it, MKL's small-matrix kernels sum in another
@@ -114,6 +117,81 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256),
         last = int(width)
     layers.append(linear(last, out_dim))
     return MLP(*layers)
+
+
+# MinAtar's reference network (Young & Tian 2019): one 3x3 convolution, 16 channels, stride 1.
+CONV_CHANNELS = 16
+
+
+def _conv_features(x: Tensor, weight: Tensor, bias: Tensor, shape: tuple[int, int, int]
+                   ) -> Tensor:
+    """One seed's conv layer: rows (N, H*W*C) or images (N, H, W, C), channels last as
+    datasets store them -> ReLU features (N, 16 * (H-2) * (W-2)), flattened (c, y, x)."""
+    h, w, c = shape
+    images = x.reshape(x.shape[0], h, w, c).permute(0, 3, 1, 2)  # NCHW view, no copy
+    return F.conv2d(images, weight, bias).relu_().flatten(1)
+
+
+class StackedConv2d(nn.Module):
+    """The weights of S independent ``nn.Conv2d(in, out, k)`` layers (stride 1, no
+    padding): slice i is seed i's layer, in its shape and meaning.
+
+    :class:`ConvNet` applies them as one ``F.conv2d`` per seed on that seed's own
+    ``(N, C, H, W)`` images: the kernel, shapes and summation order of the one-seed
+    layer, so its bits. A grouped convolution over all seeds (groups=S) gives other bits
+    and is not faster here (docs/agents.md, the conv encoder).
+    """
+
+    def __init__(self, stack_size: int, in_channels: int, out_channels: int,
+                 kernel: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(stack_size, out_channels, in_channels, kernel,
+                                               kernel))
+        self.bias = nn.Parameter(torch.empty(stack_size, out_channels))
+        # nn.Conv2d's default init (kaiming_uniform with a=sqrt(5) is this bound) per slice;
+        # callers that need seed-exact init load it, as for StackedLinear.
+        bound = 1.0 / math.sqrt(in_channels * kernel * kernel)
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+
+class ConvNet(nn.Module):
+    """The conv encoder, then the MLP head: ``conv`` (3x3, 16 channels, ReLU, flattened)
+    and ``head`` (:func:`mlp` on its features), for one seed or a stack of S.
+
+    Takes what an agent passes any network on s: flat rows ``(N, H*W*C)`` (or ``(S, N,
+    H*W*C)`` stacked), or the images themselves, channels last; values as they are
+    (float32 0/1 for MinAtar's uint8 planes). The NCHW view is made inside the net.
+    """
+
+    def __init__(self, obs_shape: Sequence[int], out_dim: int, hidden: Sequence[int],
+                 stack_size: int | None = None) -> None:
+        super().__init__()
+        h, w, c = (int(d) for d in obs_shape)
+        self.obs_shape = (h, w, c)
+        self.stack_size = stack_size
+        self.conv = (nn.Conv2d(c, CONV_CHANNELS, CONV_KERNEL) if stack_size is None
+                     else StackedConv2d(stack_size, c, CONV_CHANNELS, CONV_KERNEL))
+        features = CONV_CHANNELS * (h - CONV_KERNEL + 1) * (w - CONV_KERNEL + 1)
+        self.head = mlp(features, out_dim, hidden, stack_size)
+
+    def forward(self, x: Tensor) -> Tensor:
+        weight, bias = self.conv.weight, self.conv.bias
+        if self.stack_size is None:
+            return self.head(_conv_features(x, weight, bias, self.obs_shape))
+        # Per seed (see StackedConv2d); unbind, not x[i], for one backward copy of the grads.
+        z = torch.stack([_conv_features(xi, wi, bi, self.obs_shape) for xi, wi, bi in
+                         zip(x.unbind(0), weight.unbind(0), bias.unbind(0), strict=True)])
+        return self.head(z)
+
+
+def encoder_net(encoder: str, obs_shape: Sequence[int] | None, obs_dim: int, out_dim: int,
+                hidden: Sequence[int], stack_size: int | None = None) -> nn.Module:
+    """A network on observations with the config's ``encoder``: ``mlp`` on the flat
+    ``obs_dim`` inputs, or ``conv`` (:class:`ConvNet`) on images of ``obs_shape``."""
+    if encoder == "conv":
+        return ConvNet(obs_shape, out_dim, hidden, stack_size)
+    return mlp(obs_dim, out_dim, hidden, stack_size)
 
 
 def frozen_copy(net: nn.Module) -> nn.Module:

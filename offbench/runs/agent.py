@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from offbench.agents import config_class, config_options, get_algo, make_config
+from offbench.agents.config import needs_obs_shape
 from offbench.envs import make_env
 from offbench.errors import InvalidInputError
 from offbench.runs.checkpoint import load_checkpoint
@@ -38,10 +39,16 @@ def _dims(record: dict[str, Any]) -> tuple[int, int]:
     """(obs_dim, num_actions) the agent was built with: recorded, or the env's spaces."""
     if "obs_dim" in record and "num_actions" in record:
         return int(record["obs_dim"]), int(record["num_actions"])
+    shape, num_actions = _spaces(record)
+    return math.prod(shape), num_actions
+
+
+def _spaces(record: dict[str, Any]) -> tuple[tuple[int, ...], int]:
+    """(observation shape, number of actions) of the env the run trained for."""
     data = record["dataset"]
     env = make_env(data["env_id"], **(data.get("env_kwargs") or {}))
     try:
-        return math.prod(env.observation_space.shape), int(env.action_space.n)
+        return tuple(int(d) for d in env.observation_space.shape), int(env.action_space.n)
     finally:
         env.close()
 
@@ -69,7 +76,9 @@ def load_agent(run_dir: str | Path, device: str = "cpu",
         saved["device"] = device
     config = make_config(cls, saved)
     state = load_checkpoint(run_dir / CHECKPOINT)["agent"]
+    # The conv encoder is built for the images' shape, which the env's space gives.
+    shape = {"obs_shape": _spaces(record)[0]} if needs_obs_shape(config) else {}
     with torch.random.fork_rng(devices=[]):  # building draws initial weights: keep the caller's RNG
-        agent = cls(config, *(dims or _dims(record)))
+        agent = cls(config, *(dims or _dims(record)), **shape)
     agent.load_state_dict(state)
     return agent

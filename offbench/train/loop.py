@@ -24,6 +24,7 @@ import torch
 from offbench.agents import get_algo
 from offbench.agents.base import Transitions
 from offbench.agents.batched import stacked_agent
+from offbench.agents.config import check_encoder
 from offbench.data.integrity import check_dataset
 from offbench.envs.evaluate import (
     env_id_of,
@@ -42,9 +43,10 @@ from offbench.train.protocol import RunProtocol
 PROBE_ROWS = 64
 
 
-def check_trainable(dataset) -> None:
-    """What training needs: Discrete actions, some transitions, and a dataset that passes
-    the one content check (a dataset built in memory has not been through a load)."""
+def check_trainable(dataset, config: Any = None) -> None:
+    """What training needs: Discrete actions, some transitions, a dataset that passes the
+    one content check (a dataset built in memory has not been through a load) and, given
+    the agent ``config``, observations its encoder can read (conv needs images)."""
     if not isinstance(dataset.action_space, gym.spaces.Discrete):
         raise OffbenchError(
             f"dataset {dataset.id} has action space {dataset.action_space}, not Discrete; "
@@ -52,7 +54,14 @@ def check_trainable(dataset) -> None:
         )
     if len(dataset) == 0:
         raise OffbenchError(f"dataset {dataset.id} holds no transitions")
+    if config is not None:
+        check_encoder(config, obs_shape(dataset))
     check_dataset(dataset)
+
+
+def obs_shape(dataset) -> tuple[int, ...]:
+    """One observation's shape, as the dataset's arrays hold it (an image's (H, W, C))."""
+    return tuple(int(d) for d in dataset.observations.shape[1:])
 
 
 def train(algo: str, dataset, config, run_dir: str | Path, protocol: RunProtocol | None = None,
@@ -89,7 +98,7 @@ def train_stacked(algo, dataset, configs: list, run_dirs: list[str | Path],
     if stop is not None and stop % protocol.eval_every and stop != protocol.num_updates:
         raise ValueError(f"stop={stop}: a piece ends at a checkpoint (every "
                          f"{protocol.eval_every} updates)")
-    check_trainable(dataset)
+    check_trainable(dataset, configs[0])
     env_id = env_id_of(dataset)
     group = RunGroup(algo, configs, run_dirs, protocol, dataset, resume=resume,
                      overwrite=overwrite, lock=lock, continuing=continuing, loggers=loggers)
@@ -125,7 +134,8 @@ def _build(agent_cls, dataset, group: RunGroup):
     torch.manual_seed(config.seed)
     skip_dynamo_import()
     data = Transitions.from_dataset(dataset, device)
-    stack = stacked_agent(agent_cls, configs, data.obs.shape[1], dataset.num_actions)
+    stack = stacked_agent(agent_cls, configs, data.obs.shape[1], dataset.num_actions,
+                          obs_shape(dataset))
     generators = [torch.Generator(device=device).manual_seed(c.seed) for c in configs]
     if group.resumed:
         stack.load_seed_states(group.restore(generators))

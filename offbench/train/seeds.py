@@ -350,7 +350,7 @@ def run_seeds(request: TrainRequest, report: progress.Reporter | None = None
     # looked up on the module at each call: a sweep worker caches datasets there
     dataset_id = request.dataset_id
     dataset = data.load_dataset(dataset_id, download=dataset_id in data.catalog_entries())
-    check_trainable(dataset)
+    check_trainable(dataset, config)
     seeds, workers, stack_seeds = list(request.seeds), request.workers, request.stack_seeds
     job = _Job(request.algo, dataset, config, protocol, out, False, request.resume, {},
                request.loggers)
