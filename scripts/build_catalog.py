@@ -13,6 +13,15 @@ time of each collection.
 
     python scripts/build_catalog.py --measure          # only recompute derived fields
 
+    python scripts/build_catalog.py --home H --minatar Breakout --level expert --dry-run
+    python scripts/build_catalog.py --home H --minatar Breakout --level expert --piece
+
+``--minatar GAME --level LEVEL --piece`` does one resumable piece of a MinAtar recipe
+(``MINATAR_COMMANDS``) in the store at ``--home``: for expert and medium, which share one
+online DQN run, the next ``MINATAR_PIECE_STEPS`` env steps of it (under 45 minutes); once that
+run is finished and its measured expert return is recorded (``MEASURED_EXPERTS``), the
+collection itself. ``--dry-run`` prints the plan and the estimated time of each piece.
+
 ``--measure`` collects nothing: it recomputes every entry's derived fields (data statistics,
 notes, and the dataset measures TQ and SACo of ``offbench.data.measures``) from the bundled
 files and rewrites ``catalog.json`` and ``README.md``; every data file stays byte for byte.
@@ -112,12 +121,23 @@ MINATAR = [("offbench/MinAtar-Asterix-v0", "minatar-asterix"),
            ("offbench/MinAtar-Freeway-v0", "minatar-freeway"),
            ("offbench/MinAtar-Seaquest-v0", "minatar-seaquest"),
            ("offbench/MinAtar-SpaceInvaders-v0", "minatar-spaceinvaders")]
-MINATAR_RANDOM_STEPS = 100_000
+MINATAR_STEPS = 100_000  # transitions per dataset (about 1 MB bit-packed)
+MINATAR_LEVELS = ("random", "dqlrnd", "expert", "medium")
+# expert/medium: the online DQN's budget is EXPERT_TRAIN_STEPS (2M env steps), evaluated
+# every 50k steps on 10 episodes: 40 checkpoints to pick the expert and the medium from.
+MINATAR_LEVEL_OPTS = {_level: " --opt eval_every=50000" for _level in ("expert", "medium")}
 MINATAR_COMMANDS = [
-    f"offbench collect --env {_env} --policy random --steps {MINATAR_RANDOM_STEPS} --seed 0 "
-    f"--id offbench/{_ns}/random-v0"
-    for _env, _ns in MINATAR
+    f"offbench collect --env {_env} --policy {_level} --steps {MINATAR_STEPS} --seed 0 "
+    f"--id offbench/{_ns}/{_level}-v0{MINATAR_LEVEL_OPTS.get(_level, '')}"
+    for _env, _ns in MINATAR for _level in MINATAR_LEVELS
 ]
+# One piece of a MinAtar expert run, in env steps, and the measured training speed (env
+# steps per second, conv encoder, one core of this 2-core machine, learning on) that
+# --dry-run's estimates use.
+MINATAR_PIECE_STEPS = 500_000
+MINATAR_TRAIN_STEPS_PER_S = 160.0
+MINATAR_COLLECT_STEPS_PER_S = {"random": 20_000.0, "dqlrnd": 160.0, "expert": 2_000.0,
+                               "medium": 2_000.0}
 # id -> (the id that replaces it, why); recorded in the catalog, the files stay as they are
 SUPERSEDED = {
     "offbench/gridworld/random-v0": (
@@ -162,6 +182,14 @@ def parse_args() -> argparse.Namespace:
                     help="comma-separated exact ids: collect only these and merge them into "
                          "the existing catalog, index and README of --out; every other entry "
                          "and its files stay byte for byte")
+    ap.add_argument("--minatar", metavar="GAME",
+                    help="one MinAtar recipe (with --level): Asterix, Breakout, Freeway, "
+                         "Seaquest or SpaceInvaders")
+    ap.add_argument("--level", choices=MINATAR_LEVELS, help="the --minatar recipe's level")
+    ap.add_argument("--piece", action="store_true",
+                    help="run one resumable piece of the --minatar recipe in --home")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="print the --minatar recipe's pieces and their estimated times")
     ap.add_argument("--measure", action="store_true",
                     help="collect nothing: recompute the derived fields (TQ and SACo included) "
                          "of every entry of --out from its bundled files")
@@ -193,6 +221,85 @@ def collect_all(commands: list[str], only: str, home: Path) -> dict:
         atomic_write(timings_path, json.dumps(timings, indent=2))
         print(f"        {did}: {timings[did]} s", flush=True)
     return timings
+
+
+def minatar_command(game: str, level: str) -> str:
+    """The recorded command of one MinAtar game and level."""
+    env_id = f"offbench/MinAtar-{game}-v0"
+    found = [c for c in MINATAR_COMMANDS
+             if parse_command(c)["env_id"] == env_id and parse_command(c)["policy"] == level]
+    if not found:
+        games = ", ".join(e.split("-")[1] for e, _ in MINATAR)
+        raise SystemExit(f"--minatar: unknown game {game!r}; known: {games}")
+    return found[0]
+
+
+def _training(command: str):
+    """The expert/medium recipe's env, options and seed, as ``offbench collect`` makes them."""
+    from offbench.collect import get_policy
+    from offbench.collect.options import options_of, parse_options
+    from offbench.envs import make_env
+
+    job = parse_command(command)
+    fn = get_policy(job["policy"])
+    given = parse_options(job["policy"], options_of(fn), job["options"])
+    env = make_env(job["env_id"])
+    return env, options_of(fn).resolve(job["env_id"], given), job["seed"]
+
+
+def minatar_plan(command: str, home: Path) -> list[str]:
+    """--dry-run: what the pieces of one MinAtar recipe are and how long each should take."""
+    from offbench.collect.dqlrnd import training_progress
+
+    job = parse_command(command)
+    lines = [f"recipe: {command}", f"store:  {home}"]
+    if job["policy"] in ("expert", "medium"):
+        env, opts, seed = _training(command)
+        done = training_progress(env, seed, opts) or 0
+        total = opts.train_steps
+        pieces = -(-(total - done) // MINATAR_PIECE_STEPS)
+        hours = MINATAR_PIECE_STEPS / MINATAR_TRAIN_STEPS_PER_S / 3600
+        lines += [f"training (shared by expert and medium): {done:,}/{total:,} env steps done; "
+                  f"{pieces} piece(s) of {MINATAR_PIECE_STEPS:,} steps left, about "
+                  f"{hours:.2f} h each at {MINATAR_TRAIN_STEPS_PER_S:.0f} steps/s, then the "
+                  f"expert's 100-episode measurement"]
+    rate = MINATAR_COLLECT_STEPS_PER_S[job["policy"]]
+    lines.append(f"collection: one piece of {job['steps']:,} steps, about "
+                 f"{job['steps'] / rate / 60:.1f} min")
+    return lines
+
+
+def minatar_main(args: argparse.Namespace, home: Path) -> None:
+    """--minatar GAME --level LEVEL: print the plan (--dry-run) or run one piece (--piece)."""
+    if not args.level or args.piece == args.dry_run:
+        raise SystemExit("--minatar needs --level and one of --piece or --dry-run")
+    command = minatar_command(args.minatar, args.level)
+    if args.dry_run:
+        print("\n".join(minatar_plan(command, home)))
+        return
+    if not args.home:
+        raise SystemExit("--piece needs --home: the pieces go on in the same store")
+    from offbench.collect.dqlrnd import train_checkpoints
+    from offbench.collect.refscores import MEASURED_EXPERTS
+
+    job = parse_command(command)
+    if job["policy"] in ("expert", "medium"):
+        env, opts, seed = _training(command)
+        t0 = time.perf_counter()
+        trained = train_checkpoints(env, seed, opts, piece_steps=MINATAR_PIECE_STEPS)
+        if trained is None:
+            print(f"piece done in {time.perf_counter() - t0:.0f} s; run again to go on")
+            return
+        measured = trained["expert_reference"]["return"]
+        if job["env_id"] not in MEASURED_EXPERTS:
+            print(f"training finished; record the measured expert in refscores.py:\n"
+                  f"    MEASURED_EXPERTS[{job['env_id']!r}] = {measured!r}\n"
+                  "then run this piece again to collect")
+            return
+    if job["env_id"] not in MEASURED_EXPERTS:
+        raise SystemExit(f"{job['env_id']} has no MEASURED_EXPERTS entry yet: finish its "
+                         "expert run first (--level expert --piece)")
+    collect_all([command], "", home)
 
 
 def grid_fields(meta: dict) -> dict:
@@ -397,6 +504,9 @@ def main() -> None:
     from offbench.fs import make_dirs, staging_dir
 
     out = Path(args.out).resolve()
+    if args.minatar:
+        minatar_main(args, home)
+        return
     if args.measure:
         refresh(out)
         print(f"rewrote {out / 'catalog.json'} and {out / 'README.md'}", file=sys.stderr)

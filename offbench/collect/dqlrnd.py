@@ -13,7 +13,14 @@ and ``medium``.
   if none is).
 
 Training for ``expert``/``medium`` is cached under ``$OFFBENCH_HOME/cache/online_dqn/`` keyed by
-its recipe, so collecting both quality levels trains once.
+its recipe, so collecting both quality levels trains once. A long run (MinAtar's) is trained
+in pieces (``train_checkpoints(..., piece_steps=N)``): each piece saves the whole loop's state
+beside the cache entry, and the next one goes on from it, to the same bytes as one run.
+
+Where the expert reference is the measured expert itself (MinAtar, ``measured_expert``), the
+run cannot stop at a reference it does not have yet: it trains its whole budget, scores its
+evaluations against its own best one, and measures the expert checkpoint's greedy return over
+``EXPERT_EPISODES`` episodes, which ``refscores`` records as the game's ``ref_max_score``.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import pickle
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -34,7 +42,13 @@ import torch
 from offbench.collect.online_dqn import DQNConfig, OnlineDQN, dql_agent, greedy
 from offbench.collect.options import PolicyOptions, require_range, takes
 from offbench.collect.recorder import EpisodeRecorder
-from offbench.collect.refscores import normalized, reference_scores
+from offbench.collect.refscores import (
+    EXPERT_EPISODES,
+    measured_expert,
+    normalized,
+    random_return,
+    reference_scores,
+)
 from offbench.data.store import offbench_home
 from offbench.envs.evaluate import eval_seed, evaluate, make_eval_env
 from offbench.fs import atomic_write
@@ -43,6 +57,8 @@ from offbench.fs import atomic_write
 EXPERT_TRAIN_STEPS = {"CartPole-v1": 60_000, "MountainCar-v0": 150_000, "Acrobot-v1": 100_000,
                       "LunarLander-v3": 100_000}
 EXPERT_RND_WEIGHTS = {"MountainCar-v0": 1.0}
+for _game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders"):
+    EXPERT_TRAIN_STEPS[f"offbench/MinAtar-{_game}-v0"] = 2_000_000
 MEDIUM_TOLERANCE = 10.0  # normalized points around half the expert's score
 CACHE_FORMAT = 3  # 3: evaluations on envs.evaluate's eval_seed(seed)
 
@@ -53,7 +69,7 @@ def collect_dqlrnd(
     on_episode: Callable[[float], None], cfg: DQNConfig,
 ) -> dict:
     """Record every transition of an online DQN + RND explorer trained for ``steps`` steps."""
-    learner = OnlineDQN(_obs_dim(env), int(env.action_space.n), cfg, seed)
+    learner = OnlineDQN.for_env(env, cfg, seed)
     learner.run(env, steps, seed, on_transition=recorder.step, on_reset=recorder.reset,
                 on_episode=on_episode)
     # No wall times in the recipe: it is stored in the file, whose bytes must be reproducible.
@@ -99,44 +115,118 @@ def _obs_dim(env: gym.Env) -> int:
     return int(np.prod(env.observation_space.shape))
 
 
-def train_checkpoints(env: gym.Env, seed: int, opts: LevelOptions) -> dict[str, Any]:
+def training_recipe(env_id: str, seed: int, opts: LevelOptions) -> dict[str, Any]:
+    """What the expert/medium training run depends on: its cache key."""
+    return {"cache_format": CACHE_FORMAT, "env_id": env_id, "seed": seed,
+            "train_steps": opts.train_steps, "eval_every": opts.eval_every,
+            "eval_episodes": opts.eval_episodes, "dqn": asdict(opts.dqn)}
+
+
+class _Training:
+    """An online DQN run with its evaluations, as a piece of it leaves it."""
+
+    def __init__(self, env: gym.Env, seed: int, opts: LevelOptions) -> None:
+        env_id = env.spec.id
+        self.seed, self.opts, self.seconds = seed, opts, 0.0
+        self.env = gym.make(env.spec)
+        self.learner = OnlineDQN.for_env(self.env, opts.dqn, seed)
+        self.refs = None if measured_expert(env_id) else reference_scores(env_id)
+        self.eval_envs = make_eval_env(env_id, opts.eval_episodes, **(env.spec.kwargs or {}))
+        self.evals: list[dict[str, Any]] = []
+        self.snapshots: list[dict[str, torch.Tensor]] = []
+
+    def on_step(self, t: int) -> bool:
+        if t % self.opts.eval_every:
+            return False
+        agent = self.learner.agent
+        ret = float(np.mean(evaluate(agent, self.eval_envs, eval_seed(self.seed))))
+        score = None if self.refs is None else normalized(ret, self.refs)
+        self.evals.append({"step": t, "return": ret, "normalized": score})
+        self.snapshots.append({k: v.clone() for k, v in agent.q.state_dict().items()})
+        return score is not None and score >= 100.0  # reached the documented reference
+
+    def state(self) -> dict[str, Any]:
+        return {"learner": self.learner.checkpoint(), "env": pickle.dumps(self.env),
+                "evals": self.evals, "snapshots": self.snapshots, "seconds": self.seconds}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.learner.restore(state["learner"])
+        self.env = pickle.loads(state["env"])
+        self.evals, self.snapshots = state["evals"], state["snapshots"]
+        self.seconds = state["seconds"]
+
+    def train(self, piece_steps: int | None) -> bool:
+        """Train ``piece_steps`` more env steps (None: to the end); True when finished."""
+        t0, learner = time.perf_counter(), self.learner
+        stop = None if piece_steps is None else learner.t + piece_steps
+        done = learner.run(self.env, self.opts.train_steps, self.seed, on_step=self.on_step,
+                           stop_at=stop)
+        self.seconds += time.perf_counter() - t0
+        if done and not self.evals:  # a budget shorter than eval_every still yields one
+            self.on_step(0)
+        return done
+
+
+def train_checkpoints(env: gym.Env, seed: int, opts: LevelOptions,
+                      piece_steps: int | None = None) -> dict[str, Any] | None:
     """Train online DQN, evaluating as it goes; returns the expert and medium checkpoints.
 
-    Cached by recipe under the store's home, so ``expert`` and ``medium`` share one run.
+    Cached by recipe under the store's home, so ``expert`` and ``medium`` share one run. With
+    ``piece_steps``, trains at most that many env steps from where the last piece stopped
+    and returns None while the run is unfinished.
     """
-    env_id = env.spec.id
-    recipe = {"cache_format": CACHE_FORMAT, "env_id": env_id, "seed": seed,
-              "train_steps": opts.train_steps, "eval_every": opts.eval_every,
-              "eval_episodes": opts.eval_episodes, "dqn": asdict(opts.dqn)}
+    recipe = training_recipe(env.spec.id, seed, opts)
     path = _cache_path(recipe)
     if path.exists():
         return _select(torch.load(path, weights_only=True))
-
-    refs = reference_scores(env_id)
-    learner = OnlineDQN(_obs_dim(env), int(env.action_space.n), opts.dqn, seed)
-    eval_envs = make_eval_env(env_id, opts.eval_episodes, **(env.spec.kwargs or {}))
-    evals: list[dict[str, Any]] = []
-    snapshots: list[dict[str, torch.Tensor]] = []
-
-    def on_step(t: int) -> bool:
-        if t % opts.eval_every:
-            return False
-        ret = float(np.mean(evaluate(learner.agent, eval_envs, eval_seed(seed))))
-        evals.append({"step": t, "return": ret, "normalized": normalized(ret, refs)})
-        snapshots.append({k: v.clone() for k, v in learner.agent.q.state_dict().items()})
-        return evals[-1]["normalized"] >= 100.0  # reached the documented reference
-
-    t0 = time.perf_counter()
+    partial = path.with_suffix(".partial.pt")
+    run = _Training(env, seed, opts)
     try:
-        learner.run(gym.make(env.spec), opts.train_steps, seed, on_step=on_step)
-        if not evals:  # a budget shorter than eval_every still yields one checkpoint
-            on_step(0)
+        if partial.exists():  # our own file: it holds the pickled env and numpy arrays
+            run.restore(torch.load(partial, weights_only=False))
+        if not run.train(piece_steps):
+            atomic_write(partial, lambda f: torch.save(run.state(), f))
+            return None
     finally:
-        eval_envs.close()
-    run = {"recipe": recipe, "train_seconds": round(time.perf_counter() - t0, 1),
-           "evaluations": evals, "snapshots": snapshots}
-    atomic_write(path, lambda f: torch.save(run, f))
-    return _select(run)
+        run.eval_envs.close()
+    result = {"recipe": recipe, "train_seconds": round(run.seconds, 1),
+              "evaluations": run.evals, "snapshots": run.snapshots}
+    if run.refs is None:
+        result["expert_reference"] = _measure_expert(env, seed, opts, _select(result))
+    atomic_write(path, lambda f: torch.save(result, f))
+    partial.unlink(missing_ok=True)
+    return _select(result)
+
+
+def training_progress(env: gym.Env, seed: int, opts: LevelOptions) -> int | None:
+    """Env steps a pieced run has taken (``opts.train_steps`` once finished; None: none)."""
+    path = _cache_path(training_recipe(env.spec.id, seed, opts))
+    if path.exists():
+        return opts.train_steps
+    partial = path.with_suffix(".partial.pt")
+    return int(torch.load(partial, weights_only=False)["learner"]["t"]) if partial.exists() \
+        else None
+
+
+def _measure_expert(env: gym.Env, seed: int, opts: LevelOptions, picked: dict[str, Any]
+                    ) -> dict[str, Any]:
+    """The expert checkpoint's greedy return over EXPERT_EPISODES evaluation episodes."""
+    policy = _policy(env, opts, picked["expert"]["state_dict"])
+    envs = make_eval_env(env.spec.id, EXPERT_EPISODES, **(env.spec.kwargs or {}))
+    try:
+        returns = evaluate(policy, envs, eval_seed(seed))
+    finally:
+        envs.close()
+    return {"return": float(np.mean(returns)), "std": float(np.std(returns)),
+            "episodes": EXPERT_EPISODES, "first_env_seed": eval_seed(seed),
+            "step": picked["expert"]["step"]}
+
+
+def _policy(env: gym.Env, opts: LevelOptions, state_dict: dict[str, torch.Tensor]):
+    policy = dql_agent(opts.dqn, _obs_dim(env), int(env.action_space.n),
+                       tuple(env.observation_space.shape))
+    policy.q.load_state_dict(state_dict)
+    return policy
 
 
 def _select(run: dict[str, Any]) -> dict[str, Any]:
@@ -144,7 +234,7 @@ def _select(run: dict[str, Any]) -> dict[str, Any]:
     first evaluation within MEDIUM_TOLERANCE normalized points of half the expert's score
     (the closest one if none is), never after the expert."""
     evals = run["evaluations"]
-    score = [e["normalized"] for e in evals]
+    score = _scores(evals, run["recipe"]["env_id"])
     best = max(range(len(evals)), key=lambda i: (score[i], -i))
     half = score[best] / 2
     near = [i for i in range(best + 1) if abs(score[i] - half) <= MEDIUM_TOLERANCE]
@@ -152,6 +242,18 @@ def _select(run: dict[str, Any]) -> dict[str, Any]:
     return {**run,
             "expert": {"state_dict": run["snapshots"][best], **evals[best]},
             "medium": {"state_dict": run["snapshots"][medium], **evals[medium]}}
+
+
+def _scores(evals: list[dict[str, Any]], env_id: str) -> list[float]:
+    """The evaluations' normalized scores; against the run's own best evaluation where the
+    expert reference is the measured expert (and so not known while training)."""
+    if all(e["normalized"] is not None for e in evals):
+        return [e["normalized"] for e in evals]
+    refs = {"ref_min_score": random_return(env_id),
+            "ref_max_score": max(e["return"] for e in evals)}
+    if refs["ref_max_score"] <= refs["ref_min_score"]:  # nothing learned: no scale to use
+        refs["ref_max_score"] = refs["ref_min_score"] + 1.0
+    return [normalized(e["return"], refs) for e in evals]
 
 
 def _cache_path(recipe: dict) -> Path:
@@ -162,8 +264,7 @@ def _cache_path(recipe: dict) -> Path:
 def _rollout(which: str, env: gym.Env, steps: int, seed: int, recorder: EpisodeRecorder,
              on_episode: Callable[[float], None], opts: LevelOptions) -> dict:
     trained = train_checkpoints(env, seed, opts)
-    policy = dql_agent(opts.dqn, _obs_dim(env), int(env.action_space.n))
-    policy.q.load_state_dict(trained[which]["state_dict"])
+    policy = _policy(env, opts, trained[which]["state_dict"])
     # The rollout's own seed stream: the same checkpoint rolled out twice gives the same data.
     rng = np.random.default_rng([seed, 1])
     obs, _ = env.reset(seed=seed + 1)
@@ -185,15 +286,20 @@ def _rollout(which: str, env: gym.Env, steps: int, seed: int, recorder: EpisodeR
             if t + 1 < steps:
                 recorder.reset(obs)
     info = trained[which]
+    score = _scores(trained["evaluations"], env.spec.id)[
+        [e["step"] for e in trained["evaluations"]].index(info["step"])]
+    extra = ({"expert_reference": trained["expert_reference"]}
+             if "expert_reference" in trained else {})
     return {
         "algorithm_name": f"dqn-{which}",
         "epsilon": opts.epsilon,
         "checkpoint": {"step": info["step"], "eval_return": info["return"],
-                       "eval_normalized": round(info["normalized"], 2),
+                       "eval_normalized": round(score, 2),
                        "eval_episodes": opts.eval_episodes},
         "training": {**{k: v for k, v in trained["recipe"].items() if k != "cache_format"},
                      "evaluations": [[e["step"], round(e["return"], 2)]
                                      for e in trained["evaluations"]]},
+        **extra,
     }
 
 

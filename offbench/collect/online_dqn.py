@@ -22,6 +22,16 @@ schedule of updates and target copies.
 The bonus is computed when a batch is replayed, with the current predictor, so a state stops
 being rewarding as soon as the predictor has learned it. ``terminated`` alone ends the
 bootstrap: a time-limit truncation is not the end of the MDP.
+
+``encoder=conv`` gives the Q network the agents' conv encoder (MinAtar's reference: one 3x3
+conv of 16 channels before the head; ``layers=1`` makes the head one hidden layer, as in
+MinAtar's DQN). The RND pair stays an MLP on the flattened, normalized observation.
+
+A run can stop after any env step and go on later: :meth:`OnlineDQN.checkpoint` holds
+everything the loop carries (networks, optimizers, replay buffer, running statistics, the
+Generator's and torch's RNG states, the step count, the current observation and return),
+and the caller pickles the env with it, so a resumed run takes the same steps, bit for bit,
+as one that never stopped.
 """
 
 from __future__ import annotations
@@ -40,6 +50,7 @@ from offbench.agents.dql import DQL
 from offbench.agents.nets import hard_update
 from offbench.agents.rnd import RND
 from offbench.collect.options import PolicyOptions, require_range
+from offbench.errors import InvalidInputError
 
 # Sizes past these are typos, not experiments: refused before anything is allocated.
 MAX_WIDTH = 4096
@@ -73,8 +84,13 @@ class DQNConfig(PolicyOptions):
     rnd_hidden: int = 64
     rnd_out: int = 32
     obs_clip: float = 5.0
+    encoder: str = "mlp"
+    layers: int = 2
 
     def __post_init__(self) -> None:
+        if self.encoder not in ("mlp", "conv"):
+            raise InvalidInputError(f"encoder must be mlp or conv, got {self.encoder!r}")
+        require_range("layers", self.layers, 1, 8)
         for name in ("lr", "rnd_lr", "max_grad_norm", "obs_clip"):
             require_range(name, getattr(self, name), 0.0, 1e6, open_low=True)
         for name in ("gamma", "eps_start", "eps_end", "eps_fraction"):
@@ -122,6 +138,16 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
                            learning_starts=1_000, train_freq=2, target_update=250,
                            eps_fraction=0.12, eps_end=0.1),
 }
+# MinAtar (Young & Tian 2019's DQN: one 3x3x16 conv and one 128-unit layer, batch 32,
+# buffer 100k, 5000 steps before learning, a target copy every 1000 steps, epsilon 1 -> 0.1)
+# with Adam at 1e-4 instead of their RMSProp, and one update per 4 env steps (theirs: per
+# step, as Atari's DQN) so that a 2M-step expert run fits in well under an hour on one core.
+# eps_fraction 0.05 of the 2M budget is their 100k-step schedule.
+_MINATAR = dict(encoder="conv", layers=1, lr=1e-4, hidden=128, batch_size=32,
+                buffer_size=100_000, learning_starts=5_000, train_freq=4, target_update=1_000,
+                eps_fraction=0.05, eps_end=0.1)
+for _game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders"):
+    ENV_DEFAULTS[f"offbench/MinAtar-{_game}-v0"] = _MINATAR
 # The explorer's RND weight per env when the caller gives none: the bonus is scaled to unit
 # std, so it is comparable to one step of env reward.
 RND_WEIGHTS = {"CartPole-v1": 0.1, "MountainCar-v0": 1.0, "Acrobot-v1": 0.1,
@@ -131,7 +157,8 @@ RND_WEIGHTS = {"CartPole-v1": 0.1, "MountainCar-v0": 1.0, "Acrobot-v1": 0.1,
 _NO_OWN_COPY = 2**62
 
 
-def dql_agent(cfg: DQNConfig, obs_dim: int, num_actions: int) -> DQL:
+def dql_agent(cfg: DQNConfig, obs_dim: int, num_actions: int,
+              obs_shape: tuple[int, ...] | None = None) -> DQL:
     """The offline DQL agent with the online learner's settings.
 
     Its optimizer is torch's default (for-loop) Adam with the gradient clipped to
@@ -139,9 +166,12 @@ def dql_agent(cfg: DQNConfig, obs_dim: int, num_actions: int) -> DQL:
     this, and the fused Adam of :func:`offbench.agents.nets.adam` rounds differently in
     the last bit, which would change every collected transition after the first update.
     """
-    config = DQL.Config(gamma=cfg.gamma, lr=cfg.lr, hidden=(cfg.hidden, cfg.hidden),
-                        huber=True, target_update="hard", target_every=_NO_OWN_COPY)
-    agent = DQL(config, obs_dim, num_actions)
+    config = DQL.Config(gamma=cfg.gamma, lr=cfg.lr, hidden=(cfg.hidden,) * cfg.layers,
+                        huber=True, target_update="hard", target_every=_NO_OWN_COPY,
+                        encoder=cfg.encoder)
+    # the conv encoder turns the flat rows back into images of the env's shape
+    shape = {"obs_shape": obs_shape} if cfg.encoder == "conv" else {}
+    agent = DQL(config, obs_dim, num_actions, **shape)
     agent.q_opt = clipped_adam(agent.q.parameters(), cfg.lr, cfg.max_grad_norm)
     return agent
 
@@ -227,11 +257,15 @@ class NoveltyBonus:
 
 
 class Replay:
-    """Preallocated ring buffer of transitions (numpy, sampled with the run's Generator)."""
+    """Preallocated ring buffer of transitions (numpy, sampled with the run's Generator).
 
-    def __init__(self, size: int, obs_shape: tuple[int, ...]) -> None:
-        self.obs = np.zeros((size, *obs_shape), np.float32)
-        self.next_obs = np.zeros((size, *obs_shape), np.float32)
+    Observations are kept in the env's dtype (uint8 images: a quarter of float32's memory,
+    and of a checkpoint's size) and become float32 when sampled, which is exact for them.
+    """
+
+    def __init__(self, size: int, obs_shape: tuple[int, ...], dtype=np.float32) -> None:
+        self.obs = np.zeros((size, *obs_shape), dtype)
+        self.next_obs = np.zeros((size, *obs_shape), dtype)
         self.actions = np.zeros(size, np.int64)
         self.rewards = np.zeros(size, np.float32)
         self.terms = np.zeros(size, np.float32)
@@ -247,23 +281,70 @@ class Replay:
 
     def sample(self, rng: np.random.Generator, n: int) -> Batch:
         idx = rng.integers(0, self.size if self.full else self.pos, size=n)
-        return Batch(*(torch.from_numpy(a[idx]) for a in
-                       (self.obs, self.actions, self.rewards, self.next_obs, self.terms)))
+        obs, next_obs = (np.asarray(a[idx], np.float32) for a in (self.obs, self.next_obs))
+        return Batch(*(torch.from_numpy(a) for a in
+                       (obs, self.actions[idx], self.rewards[idx], next_obs, self.terms[idx])))
+
+    _ARRAYS = ("obs", "next_obs", "actions", "rewards", "terms")
+
+    def state(self) -> dict[str, Any]:
+        """The filled part of the buffer and its position (a checkpoint's)."""
+        n = self.size if self.full else self.pos
+        return {**{k: getattr(self, k)[:n].copy() for k in self._ARRAYS},
+                "pos": self.pos, "full": self.full}
+
+    def load(self, state: dict[str, Any]) -> None:
+        for k in self._ARRAYS:
+            getattr(self, k)[:len(state[k])] = state[k]
+        self.pos, self.full = int(state["pos"]), bool(state["full"])
 
 
 class OnlineDQN:
-    """The offline DQL agent trained online: ``run`` is the whole loop."""
+    """The offline DQL agent trained online: ``run`` is the whole loop (resumable)."""
 
-    def __init__(self, obs_dim: int, num_actions: int, cfg: DQNConfig, seed: int) -> None:
+    def __init__(self, obs_dim: int, num_actions: int, cfg: DQNConfig, seed: int,
+                 obs_shape: tuple[int, ...] | None = None, obs_dtype=np.float32) -> None:
         # One thread: on a shared 2-core machine a second thread makes small nets slower.
         torch.set_num_threads(1)
         torch.manual_seed(seed)  # the Q net's init, then the RND pair's
         self.cfg, self.num_actions = cfg, num_actions
-        self.agent = dql_agent(cfg, obs_dim, num_actions)
+        self.agent = dql_agent(cfg, obs_dim, num_actions, obs_shape)
         self.bonus = NoveltyBonus(obs_dim, cfg.rnd_hidden, cfg.rnd_out, cfg.rnd_lr,
                                   cfg.obs_clip)
         self.rng = np.random.default_rng(seed)
-        self.replay = Replay(cfg.buffer_size, (obs_dim,))
+        self.replay = Replay(cfg.buffer_size, (obs_dim,), obs_dtype)
+        # the loop's own state: env steps taken, the current observation and its return
+        self.t, self.obs, self.ep_return = 0, None, 0.0
+
+    @classmethod
+    def for_env(cls, env: gym.Env, cfg: DQNConfig, seed: int) -> OnlineDQN:
+        """A learner sized for ``env``'s observations (their image shape and dtype)."""
+        space = env.observation_space
+        return cls(int(np.prod(space.shape)), int(env.action_space.n), cfg, seed,
+                   tuple(space.shape), np.dtype(space.dtype or np.float32))
+
+    def checkpoint(self) -> dict[str, Any]:
+        """Everything :meth:`run` carries from one step to the next (the env aside)."""
+        bonus = self.bonus
+        return {"agent": self.agent.state_dict(), "rnd": bonus.rnd.state_dict(),
+                "rnd_opt": bonus.opt.state_dict(),
+                "rms": [vars(bonus.obs_rms).copy(), vars(bonus.bonus_rms).copy()],
+                "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                "replay": self.replay.state(), "t": self.t, "obs": self.obs,
+                "ep_return": self.ep_return}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`checkpoint`'s output."""
+        self.agent.load_state_dict(state["agent"])
+        self.bonus.rnd.load_state_dict(state["rnd"])
+        self.bonus.opt.load_state_dict(state["rnd_opt"])
+        saved = state["rms"]
+        for rms, values in zip((self.bonus.obs_rms, self.bonus.bonus_rms), saved, strict=True):
+            vars(rms).update(values)
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        self.replay.load(state["replay"])
+        self.t, self.obs, self.ep_return = int(state["t"]), state["obs"], state["ep_return"]
 
     @property
     def updates(self) -> int:
@@ -295,39 +376,47 @@ class OnlineDQN:
         on_reset: Callable[[np.ndarray], None] | None = None,
         on_episode: Callable[[float], None] | None = None,
         on_step: Callable[[int], bool] | None = None,
-    ) -> None:
-        """Train online for ``steps`` env steps.
+        stop_at: int | None = None,
+    ) -> bool:
+        """Train online up to env step ``steps`` (or ``stop_at``, to go on later with the
+        same env); True once the run is over (all its steps, or ``on_step`` stopped it).
 
         ``on_reset(obs)`` / ``on_transition(a, r, s', term, trunc)`` see every step the explorer
         takes (the recorder plugs in here); ``on_step(t)`` runs after each step and may return
         True to stop early (evaluation hooks use it).
         """
-        cfg = self.cfg
-        obs, _ = env.reset(seed=seed)
-        env.action_space.seed(seed)
-        if on_reset:
-            on_reset(obs)
-        ep_return = 0.0
-        for t in range(steps):
-            action = self.act(obs, self.epsilon(t, steps))
-            next_obs, reward, term, trunc, _ = env.step(action)
-            if on_transition:
-                on_transition(action, reward, next_obs, term, trunc)
-            self.replay.add(obs, action, reward, next_obs, float(term))
-            if cfg.rnd_weight > 0:
-                self.bonus.obs_rms.update(next_obs)
-            ep_return += float(reward)
-            obs = next_obs
-            if term or trunc:
-                if on_episode:
-                    on_episode(ep_return)
-                ep_return = 0.0
-                obs, _ = env.reset()
-                if on_reset and t + 1 < steps:
-                    on_reset(obs)
-            self._learn(t + 1)
-            if on_step and on_step(t + 1):
-                break
+        if self.t == 0:
+            self.obs, _ = env.reset(seed=seed)
+            env.action_space.seed(seed)
+            if on_reset:
+                on_reset(self.obs)
+        end = steps if stop_at is None else min(steps, stop_at)
+        while self.t < end:
+            self._step(env, steps, on_transition, on_reset, on_episode)
+            self._learn(self.t)
+            if on_step and on_step(self.t):
+                return True
+        return self.t >= steps
+
+    def _step(self, env: gym.Env, steps: int, on_transition, on_reset, on_episode) -> None:
+        """One env step of the epsilon-greedy explorer, into the replay buffer."""
+        obs, t = self.obs, self.t
+        action = self.act(obs, self.epsilon(t, steps))
+        next_obs, reward, term, trunc, _ = env.step(action)
+        if on_transition:
+            on_transition(action, reward, next_obs, term, trunc)
+        self.replay.add(obs, action, reward, next_obs, float(term))
+        if self.cfg.rnd_weight > 0:
+            self.bonus.obs_rms.update(next_obs)
+        self.ep_return += float(reward)
+        self.obs, self.t = next_obs, t + 1
+        if term or trunc:
+            if on_episode:
+                on_episode(self.ep_return)
+            self.ep_return = 0.0
+            self.obs, _ = env.reset()
+            if on_reset and t + 1 < steps:
+                on_reset(self.obs)
 
     def _learn(self, done: int) -> None:
         """The env-step schedule: updates every ``train_freq`` steps once ``learning_starts``

@@ -5,7 +5,11 @@
 ``ref_min_score`` is measured by offbench: the mean return of a uniform random policy over
 100 seeded episodes (seeds 0..99). ``ref_max_score`` is a documented expert reference
 (SPEC section 6), never the return of our own expert datasets, so a dataset whose expert
-falls short of it scores below 100 honestly.
+falls short of it scores below 100 honestly. MinAtar's games are the exception
+(``measured_expert``): no published expert return is for offbench's wrapper (the minimal
+action set, sticky actions, its time limit), so their ``ref_max_score`` is the measured greedy
+return of offbench's own recorded expert over ``EXPERT_EPISODES`` episodes
+(``MEASURED_EXPERTS``), the issue-27 definition.
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ import functools
 import numpy as np
 
 from offbench.envs import make_env
+from offbench.envs.minatar import MINATAR_GAMES
 from offbench.errors import OffbenchError
 
 RANDOM_EPISODES = 100
+EXPERT_EPISODES = 100
 
 _ZOO = (
     "rl-baselines3-zoo DQN, mean_reward {score} over {episodes} evaluation episodes, "
@@ -40,6 +46,22 @@ EXPERT_REFERENCES: dict[str, tuple[float, str]] = {
     "offbench/MiniGrid-DoorKey-5x5-image-v0": (1.0, _MINIGRID.format(page="DoorKeyEnv")),
     "offbench/MiniGrid-FourRooms-image-v0": (1.0, _MINIGRID.format(page="FourRoomsEnv")),
 }
+
+
+# env id -> the measured expert's mean greedy return over EXPERT_EPISODES episodes, from the
+# finished expert run of its recorded recipe (``scripts/build_catalog.py --minatar GAME
+# --level expert --piece`` prints the line); a game without one has no reference yet.
+MEASURED_EXPERTS: dict[str, float] = {}
+_MEASURED = (
+    "offbench: mean greedy return over {episodes} episodes of the expert policy (the best "
+    "evaluated checkpoint of the recorded online DQN run of the expert recipe, "
+    "scripts/build_catalog.py MINATAR_COMMANDS)"
+)
+
+
+def measured_expert(env_id: str) -> bool:
+    """Whether ``env_id``'s expert reference is offbench's measured expert (MinAtar)."""
+    return env_id in MINATAR_GAMES
 
 
 def random_return(env_id: str, episodes: int = RANDOM_EPISODES) -> float:
@@ -68,6 +90,12 @@ def expert_reference(env_id: str) -> tuple[float, str]:
     """The documented expert return of ``env_id`` and its source."""
     if env_id in EXPERT_REFERENCES:
         return EXPERT_REFERENCES[env_id]
+    if env_id in MEASURED_EXPERTS:
+        return MEASURED_EXPERTS[env_id], _MEASURED.format(episodes=EXPERT_EPISODES)
+    if measured_expert(env_id):
+        raise OffbenchError(
+            f"{env_id} has no expert reference yet: it is the measured return of its "
+            "finished expert run (scripts/build_catalog.py --minatar ... --level expert --piece)")
 
     env = make_env(env_id)
     inner = env.unwrapped
