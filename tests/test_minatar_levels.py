@@ -144,3 +144,12 @@ def test_a_minatar_game_has_no_expert_reference_until_measured(monkeypatch):
     monkeypatch.setitem(refscores.MEASURED_EXPERTS, BREAKOUT, 12.5)
     value, source = expert_reference(BREAKOUT)
     assert value == 12.5 and "over 100 episodes" in source
+
+
+def test_recipes_record_the_new_dqn_fields_only_where_set():
+    """CartPole's recipe (and cache key) is what it was before encoder/layers existed, so
+    the standard datasets rebuild to the same bytes; MinAtar's records its conv network."""
+    old = DQNConfig.for_env("CartPole-v1", {}).recorded()
+    assert "encoder" not in old and "layers" not in old and old["hidden"] == 128
+    new = DQNConfig.for_env(BREAKOUT, {}).recorded()
+    assert new["encoder"] == "conv" and new["layers"] == 1

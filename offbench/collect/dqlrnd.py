@@ -31,7 +31,7 @@ import json
 import pickle
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +73,7 @@ def collect_dqlrnd(
     learner.run(env, steps, seed, on_transition=recorder.step, on_reset=recorder.reset,
                 on_episode=on_episode)
     # No wall times in the recipe: it is stored in the file, whose bytes must be reproducible.
-    return {"algorithm_name": "dqlrnd", "dqn": asdict(cfg), "updates": learner.updates}
+    return {"algorithm_name": "dqlrnd", "dqn": cfg.recorded(), "updates": learner.updates}
 
 
 @dataclass
@@ -119,7 +119,7 @@ def training_recipe(env_id: str, seed: int, opts: LevelOptions) -> dict[str, Any
     """What the expert/medium training run depends on: its cache key."""
     return {"cache_format": CACHE_FORMAT, "env_id": env_id, "seed": seed,
             "train_steps": opts.train_steps, "eval_every": opts.eval_every,
-            "eval_episodes": opts.eval_episodes, "dqn": asdict(opts.dqn)}
+            "eval_episodes": opts.eval_episodes, "dqn": opts.dqn.recorded()}
 
 
 class _Training:
@@ -234,7 +234,7 @@ def _select(run: dict[str, Any]) -> dict[str, Any]:
     first evaluation within MEDIUM_TOLERANCE normalized points of half the expert's score
     (the closest one if none is), never after the expert."""
     evals = run["evaluations"]
-    score = _scores(evals, run["recipe"]["env_id"])
+    score = _scores(run)
     best = max(range(len(evals)), key=lambda i: (score[i], -i))
     half = score[best] / 2
     near = [i for i in range(best + 1) if abs(score[i] - half) <= MEDIUM_TOLERANCE]
@@ -244,12 +244,13 @@ def _select(run: dict[str, Any]) -> dict[str, Any]:
             "medium": {"state_dict": run["snapshots"][medium], **evals[medium]}}
 
 
-def _scores(evals: list[dict[str, Any]], env_id: str) -> list[float]:
+def _scores(run: dict[str, Any]) -> list[float]:
     """The evaluations' normalized scores; against the run's own best evaluation where the
     expert reference is the measured expert (and so not known while training)."""
+    evals = run["evaluations"]
     if all(e["normalized"] is not None for e in evals):
         return [e["normalized"] for e in evals]
-    refs = {"ref_min_score": random_return(env_id),
+    refs = {"ref_min_score": random_return(run["recipe"]["env_id"]),
             "ref_max_score": max(e["return"] for e in evals)}
     if refs["ref_max_score"] <= refs["ref_min_score"]:  # nothing learned: no scale to use
         refs["ref_max_score"] = refs["ref_min_score"] + 1.0
@@ -286,7 +287,7 @@ def _rollout(which: str, env: gym.Env, steps: int, seed: int, recorder: EpisodeR
             if t + 1 < steps:
                 recorder.reset(obs)
     info = trained[which]
-    score = _scores(trained["evaluations"], env.spec.id)[
+    score = _scores(trained)[
         [e["step"] for e in trained["evaluations"]].index(info["step"])]
     extra = ({"expert_reference": trained["expert_reference"]}
              if "expert_reference" in trained else {})

@@ -37,7 +37,7 @@ as one that never stopped.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -56,6 +56,8 @@ from offbench.errors import InvalidInputError
 MAX_WIDTH = 4096
 MAX_BATCH = 65_536
 MAX_BUFFER = 100_000_000
+# DQNConfig's fields newer than the standard datasets, with their defaults (see recorded()).
+LATER_FIELDS = {"encoder": "mlp", "layers": 2}
 
 
 @dataclass
@@ -113,6 +115,13 @@ class DQNConfig(PolicyOptions):
     def resolve(cls, env_id: str, given: dict[str, Any]) -> DQNConfig:
         """The ``dqlrnd`` explorer's options: the bonus is on by default."""
         return cls.for_env(env_id, given, RND_WEIGHTS.get(env_id, 0.1))
+
+    def recorded(self) -> dict[str, Any]:
+        """The fields as a dataset's recipe records them. Those added after the standard
+        datasets were collected (``LATER_FIELDS``) appear only where they differ from their
+        default, so every earlier recipe still rebuilds to the same file bytes."""
+        return {k: v for k, v in asdict(self).items()
+                if k not in LATER_FIELDS or v != LATER_FIELDS[k]}
 
     def replay_bytes(self, obs_bytes: int, steps: int) -> int:
         """Memory the replay buffer can fill in ``steps`` env steps."""
