@@ -131,13 +131,17 @@ MINATAR_COMMANDS = [
     f"--id offbench/{_ns}/{_level}-v0{MINATAR_LEVEL_OPTS.get(_level, '')}"
     for _env, _ns in MINATAR for _level in MINATAR_LEVELS
 ]
-# One piece of a MinAtar expert run, in env steps, and the measured training speed (env
-# steps per second, conv encoder, one core of this 2-core machine, learning on) that
-# --dry-run's estimates use.
+# One piece of a MinAtar expert run, in env steps (about 10 minutes), and the speeds that
+# --dry-run's estimates use: env steps per second measured on one core of the shared 2-core
+# development machine (torch on one thread, 2026-12-24), training with the conv encoder after
+# learning has started (60 s per game), the explorer with RND (Seaquest, 75 s), greedy
+# rollouts of a conv policy (the slowest game's, Freeway), random actions with recording.
 MINATAR_PIECE_STEPS = 500_000
-MINATAR_TRAIN_STEPS_PER_S = 160.0
-MINATAR_COLLECT_STEPS_PER_S = {"random": 20_000.0, "dqlrnd": 160.0, "expert": 2_000.0,
-                               "medium": 2_000.0}
+MINATAR_TRAIN_STEPS_PER_S = {"Asterix": 962.0, "Breakout": 1074.0, "Freeway": 929.0,
+                             "Seaquest": 961.0, "SpaceInvaders": 870.0}
+MINATAR_COLLECT_STEPS_PER_S = {"random": 10_000.0, "dqlrnd": 651.0, "expert": 7_000.0,
+                               "medium": 7_000.0}
+
 # id -> (the id that replaces it, why); recorded in the catalog, the files stay as they are
 SUPERSEDED = {
     "offbench/gridworld/random-v0": (
@@ -258,11 +262,12 @@ def minatar_plan(command: str, home: Path) -> list[str]:
         done = training_progress(env, seed, opts) or 0
         total = opts.train_steps
         pieces = -(-(total - done) // MINATAR_PIECE_STEPS)
-        hours = MINATAR_PIECE_STEPS / MINATAR_TRAIN_STEPS_PER_S / 3600
+        rate = MINATAR_TRAIN_STEPS_PER_S[job["env_id"].split("-")[1]]
         lines += [f"training (shared by expert and medium): {done:,}/{total:,} env steps done; "
                   f"{pieces} piece(s) of {MINATAR_PIECE_STEPS:,} steps left, about "
-                  f"{hours:.2f} h each at {MINATAR_TRAIN_STEPS_PER_S:.0f} steps/s, then the "
-                  f"expert's 100-episode measurement"]
+                  f"{MINATAR_PIECE_STEPS / rate / 60:.0f} min each at {rate:.0f} steps/s "
+                  f"(plus {opts.eval_episodes}-episode evaluations every {opts.eval_every:,} "
+                  "steps), then the expert's 100-episode measurement"]
     rate = MINATAR_COLLECT_STEPS_PER_S[job["policy"]]
     lines.append(f"collection: one piece of {job['steps']:,} steps, about "
                  f"{job['steps'] / rate / 60:.1f} min")

@@ -153,3 +153,34 @@ def test_recipes_record_the_new_dqn_fields_only_where_set():
     assert "encoder" not in old and "layers" not in old and old["hidden"] == 128
     new = DQNConfig.for_env(BREAKOUT, {}).recorded()
     assert new["encoder"] == "conv" and new["layers"] == 1
+
+
+def test_the_piece_entry_point_trains_records_then_collects(tmp_path, monkeypatch, capsys):
+    """`--minatar Breakout --level expert --piece`, on a tiny recipe: pieces until the run is
+    finished, then the line recording the measured expert, then (recorded) the dataset,
+    whose ref_max_score is that measured return."""
+    from offbench.collect import refscores
+
+    build = _build_catalog()
+    tiny = build.minatar_command("Breakout", "expert").replace(" --steps 100000", " --steps 300")
+    tiny += "".join(f" --opt {k}={v}" for k, v in sorted(TINY_LEVEL.items()))
+    monkeypatch.setattr(build, "MINATAR_COMMANDS", [tiny])
+    monkeypatch.setattr(build, "MINATAR_PIECE_STEPS", 400)
+    home = tmp_path / "home"
+    monkeypatch.setenv("OFFBENCH_HOME", str(home))
+    args = build.argparse.Namespace(minatar="Breakout", level="expert", piece=True,
+                                    dry_run=False, home=str(home))
+    build.minatar_main(args, home)
+    assert "piece done" in capsys.readouterr().out
+    build.minatar_main(args, home)
+    out = capsys.readouterr().out
+    assert f"MEASURED_EXPERTS[{BREAKOUT!r}] = " in out
+    measured = float(out.split(" = ")[1].splitlines()[0])
+    monkeypatch.setitem(refscores.MEASURED_EXPERTS, BREAKOUT, measured)
+    build.minatar_main(args, home)
+    ds = offbench.load_dataset("offbench/minatar-breakout/expert-v0")
+    assert len(ds) == 300 and ds.metadata["ref_max_score"] == measured
+    assert ds.metadata["recipe"]["expert_reference"]["return"] == measured
+    build.minatar_main(build.argparse.Namespace(minatar="Breakout", level="expert",
+                                                piece=False, dry_run=True, home=None), home)
+    assert "600/600 env steps done; 0 piece(s)" in capsys.readouterr().out
