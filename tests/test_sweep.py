@@ -325,3 +325,16 @@ def test_a_worker_whose_driver_died_leaves_without_a_traceback():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60)
     assert (proc.returncode, proc.stderr) == (0, "")
+
+
+def test_an_algorithm_table_that_algos_filters_out_is_unused_not_refused(tmp_path):
+    from offbench.errors import OffbenchError
+    from offbench.sweep.protocol import cells_of, load_protocol
+
+    path = _protocol(tmp_path, TINY + "\n[algo.dql]\nlr = 0.001\n")
+    only_bc = load_protocol(path, {"algos": ["bc"], "seeds": [0], "sets": {}})
+    assert [c.algo for c in cells_of(only_bc)] == ["bc", "bc"]
+    assert "dql" not in only_bc.algo_settings
+    stray = _protocol(tmp_path, TINY + "\n[algo.cql]\nlr = 0.001\n")
+    with pytest.raises(OffbenchError, match="algo.cql"):
+        load_protocol(stray, {"seeds": [0], "sets": {}})  # cql is not in the file's algos

@@ -162,7 +162,10 @@ def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None,
     forced = _settings(_typed({**over.get("sets", {}), **(
         {"num_updates": over["num_updates"]} if over.get("num_updates") is not None else {})}),
         "--set", where, algos)
-    algo_settings = _algo_settings(doc.get("algo", {}), algos, where)
+    # A table of an algorithm the file lists but --algos leaves out is valid and unused.
+    listed = doc.get("algos") if isinstance(doc.get("algos"), list) else []
+    algo_settings = _algo_settings(doc.get("algo", {}), algos, where,
+                                   [a for a in listed if isinstance(a, str)])
     proto = SweepProtocol(
         path=p, runs=p.parent / _text(doc, "runs", where, "runs"),
         tables=p.parent / doc["tables"] if _text(doc, "tables", where, "") else None,
@@ -327,9 +330,12 @@ def _settings(value: Any, key: str, where: _Where, algos: list[str]) -> dict[str
     return table
 
 
-def _algo_settings(value: Any, algos: list[str], where: _Where) -> dict[str, dict]:
+def _algo_settings(value: Any, algos: list[str], where: _Where,
+                   listed: list[str]) -> dict[str, dict]:
     out = {}
     for algo, table in _raw_table(value, "algo", where).items():
+        if algo not in algos and algo in listed:
+            continue
         if algo not in algos:
             raise where.unknown(f"algo.{algo}", algos, "algorithm (not in algos)")
         known = option_names(algo)
