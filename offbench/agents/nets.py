@@ -4,7 +4,9 @@ Every network can be built for one seed (``stack_size=None``: plain ``nn.Linear`
 on ``(B, in)`` inputs) or for a stack of ``S`` independent seeds (``stack_size=S``: stacked
 ``(S, out, in)`` weights on ``(S, B, in)`` inputs, one ``baddbmm`` per layer). Slice ``i``
 of a stacked layer has exactly the shape and meaning of the one-seed layer, so agent
-code written with ``dim=-1`` reductions runs unchanged on both.
+code written with ``dim=-1`` reductions runs unchanged on both. The conv encoder
+(:class:`ConvNet`, ``encoder=conv``) is one more layer in front of the same MLP head, its
+stacked weights applied one seed at a time.
 """
 
 from __future__ import annotations
