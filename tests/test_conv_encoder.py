@@ -29,7 +29,7 @@ ENV_ID = "OffbenchTest/Blink-v0"
 SMALL = {"encoder": "conv", "hidden": (64,), "batch_size": 32, "num_updates": 40,
          "eval_every": 20, "eval_episodes": 2, "log_every": 10, "rnd_updates": 5,
          "rnd_hidden": (16,)}
-ALGOS = ["dql", "cql", "iql", "diql", "bc"]
+ALGOS = ["dql", "cql", "iql", "diql", "bc", "bcq"]
 
 
 class Blink(gym.Env):

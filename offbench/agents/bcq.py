@@ -77,11 +77,13 @@ class BCQ(QAgent):
 
     Config = BCQConfig
     stackable = True  # dim=-1 reductions only: stacked seeds train as one model
-    supports = ("huber", *TARGET_OPTIONS)  # its own update keeps td_loss and after_update
+    # Its own update keeps td_loss and after_update; its own __init__ builds G with mlp.
+    supports = ("huber", *TARGET_OPTIONS, "encoder")
 
     def __init__(self, config: BCQConfig, obs_dim: int, num_actions: int,
-                 stack_size: int | None = None) -> None:
-        super().__init__(config, obs_dim, num_actions, stack_size)
+                 stack_size: int | None = None,
+                 obs_shape: tuple[int, ...] | None = None) -> None:
+        super().__init__(config, obs_dim, num_actions, stack_size, obs_shape)
         self.imitation = self.mlp(self.num_actions, config.hidden)  # logits of G(. | s)
         self.imitation_opt = adam(self.imitation.parameters(), config.lr, stack_size)
 
