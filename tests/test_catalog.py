@@ -15,6 +15,7 @@ from offbench.collect.refscores import reference_scores
 from offbench.data import catalog, mirror, store
 from offbench.data.integrity import check_dataset
 from offbench.errors import OffbenchError
+from tests._scripts import load_script
 
 ROOT = mirror.bundled_mirror()
 ENTRIES = catalog.load_catalog()
@@ -158,12 +159,7 @@ def test_datasets_list_shows_a_downloaded_standard_dataset_as_verified():
 
 
 def test_the_build_script_records_exactly_the_catalog_s_commands():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "build_catalog", ROOT.parent / "scripts" / "build_catalog.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
+    build = load_script("build_catalog")
     assert sorted(build.COMMANDS) == sorted(e["command"] for e in ENTRIES.values())
     for command in build.COMMANDS:
         job = build.parse_command(command)

@@ -3,7 +3,6 @@ and one tiny study end to end that resumes without retraining."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -32,6 +31,7 @@ from offbench.report.study import (
     recorded_calibration,
     score_at,
 )
+from tests._scripts import load_script
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -214,10 +214,7 @@ settings = { eval_episodes = 1, target_update = "polyak" }
 
 
 def _script(name: str):
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(name)
 
 
 @pytest.mark.slow

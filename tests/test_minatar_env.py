@@ -4,7 +4,6 @@ recipe, and the one line a missing extra gets."""
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import sys
 from importlib.metadata import version
 from pathlib import Path
@@ -24,6 +23,7 @@ from offbench.envs import MINATAR_GAMES, MissingExtraError, make_env
 from offbench.envs.extras import extra_for
 from offbench.envs.minatar import STICKY_ACTION_PROB, TIME_LIMIT
 from tests._cli import one_line_error, run
+from tests._scripts import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 # MinAtar's channels per game (Young & Tian 2019, appendix) and minimal action set sizes
@@ -38,11 +38,7 @@ def minatar():
 
 
 def _build_catalog():
-    spec = importlib.util.spec_from_file_location("build_catalog",
-                                                  ROOT / "scripts" / "build_catalog.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
-    return build
+    return load_script("build_catalog")
 
 
 def _rollout(env, seed: int, steps: int):

@@ -4,7 +4,6 @@ resumable pieces (byte-identical to one run), and reproducible, strictly checked
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,6 +21,7 @@ from offbench.data import store
 from offbench.data.hdf5 import read_checked
 from offbench.data.integrity import check_dataset
 from offbench.errors import OffbenchError
+from tests._scripts import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 BREAKOUT = "offbench/MinAtar-Breakout-v0"
@@ -36,11 +36,7 @@ def minatar():
 
 
 def _build_catalog():
-    spec = importlib.util.spec_from_file_location("build_catalog",
-                                                  ROOT / "scripts" / "build_catalog.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
-    return build
+    return load_script("build_catalog")
 
 
 def _sha(did: str) -> str:
